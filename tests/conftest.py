@@ -1,0 +1,29 @@
+"""Test-wide environment: single-threaded BLAS, loopback-only Channel Access.
+
+Fixtures live in ``tests/fixtures/<area>.py`` modules; every module found
+there is loaded as a pytest plugin, so each area owns its own fixtures.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+for _key, _value in {
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "EPICS_CA_ADDR_LIST": "127.0.0.1",
+    "EPICS_CA_AUTO_ADDR_LIST": "NO",
+    "EPICS_CAS_INTF_ADDR_LIST": "127.0.0.1",
+    "EPICS_CAS_AUTO_BEACON_ADDR_LIST": "NO",
+    "EPICS_CAS_BEACON_ADDR_LIST": "127.0.0.1",
+    "MPLBACKEND": "Agg",
+}.items():
+    os.environ[_key] = _value
+
+pytest_plugins = sorted(
+    f"tests.fixtures.{p.stem}"
+    for p in (Path(__file__).parent / "fixtures").glob("*.py")
+    if p.stem != "__init__"
+)
