@@ -1,0 +1,7 @@
+"""The tuning daemon: a long-running service that tunes the ring when operators ask over CA.
+
+``core`` is the sans-I/O state machine, ``safety`` the setpoint limits,
+``journal`` the per-run archive, ``machine`` the only module speaking to the
+accelerator (pyepics), ``control`` the ``TUNER:`` PV server, ``runner`` the
+worker thread tying them together and ``service`` the start-up.
+"""
