@@ -1,0 +1,44 @@
+"""Vertical betatron phase at the correctors, and the wave shape of a knob against it."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+
+def vertical_phases(lattice: Any, indices: Sequence[int]) -> np.ndarray:
+    """Vertical betatron phase mu_y [rad] at the entrance of each element in ``indices`` (any order).
+
+    ``lattice`` is a pyAT ``Lattice``; pyAT is imported here only.
+    """
+    import at
+
+    indices = np.asarray(indices, dtype=int)
+    if indices.ndim != 1 or indices.size == 0:
+        raise ValueError("indices must be a non-empty 1-D list of element indices")
+    if indices.min() < 0 or indices.max() > len(lattice):
+        raise ValueError(f"element indices must lie in 0..{len(lattice)}")
+    unique, inverse = np.unique(indices, return_inverse=True)
+    _, _, elem = at.get_optics(lattice, refpts=unique)
+    return np.asarray(elem["mu"][:, 1], dtype=float)[inverse]
+
+
+def corrector_phases(ring: object) -> np.ndarray:
+    """mu_y [rad] at every corrector of a ring exposing ``lattice``, ``kicker_indices``, ``skew_indices``."""
+    indices = np.concatenate([np.asarray(ring.kicker_indices), np.asarray(ring.skew_indices)])  # type: ignore[attr-defined]
+    return vertical_phases(ring.lattice, indices)  # type: ignore[attr-defined]
+
+
+def count_crests(phases: np.ndarray, components: np.ndarray) -> int:
+    """Number of crests of ``components`` read in order of phase: the runs of positive values.
+
+    The count does not depend on positive weights (such as sqrt(beta)) applied
+    to the components, only on their signs along the ring.
+    """
+    phases, components = np.asarray(phases, dtype=float), np.asarray(components, dtype=float)
+    if phases.shape != components.shape or phases.ndim != 1:
+        raise ValueError(f"phases and components must be 1-D of equal length, got {phases.shape}, {components.shape}")
+    positive = components[np.argsort(phases, kind="stable")] > 0
+    return int(np.count_nonzero(positive[1:] & ~positive[:-1]) + positive[0])
