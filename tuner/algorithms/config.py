@@ -1,0 +1,66 @@
+"""The ``algorithms:`` section of the configuration: defaults and checking.
+
+Every key has its default here, so an empty section works; unknown keys are
+refused with an error naming them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from iocsim.config import check_keys, load_config
+
+from . import measurement
+
+#: Defaults of every algorithm parameter (SI units).
+DEFAULTS: dict[str, dict[str, Any]] = {
+    "measurement": {
+        "n_readings": measurement.N_READINGS,
+        "window": measurement.WINDOW,
+        "min_good": measurement.MIN_GOOD,
+        "max_retries": measurement.MAX_RETRIES,
+    },
+    "orbit": {"target": None},
+    "rcds": {
+        "step": 0.02,
+        "tol": 1e-5,
+        "max_iter": 100,
+        "max_eval": 1500,
+        "n_points": 6,
+        "step_shrink": 1.2,
+        "max_step": 0.1,
+        "accept_sigma": 3.0,
+        "fit_window": 6.0,
+    },
+    "scan": {"n_sigma": 5.0, "min_points": 6, "max_points": 25, "fit_window": 6.0},
+    "spea2": {
+        "population": 30,
+        "archive": None,
+        "generations": 30,
+        "resample_every": 7,
+        "resample_mode": "mean",
+        "p_var_swap": 0.0,
+        "p_indiv_mut": 1.0,
+        "p_var_mut": 0.1,
+        "p_indiv_recomb": 1.0,
+        "p_var_recomb": 1.0,
+        "eta_mut": 20.0,
+        "eta_recomb": 15.0,
+    },
+}
+
+
+def algorithm_settings(section: Mapping[str, Any] | None = None) -> dict[str, dict[str, Any]]:
+    """The ``algorithms`` section merged over :data:`DEFAULTS`.
+
+    Args:
+        section: the ``algorithms`` mapping of a configuration (``load_config(...)["algorithms"]``);
+            ``None`` reads the packaged default file.
+
+    Raises:
+        ConfigError: an unknown key, named with its dotted path.
+    """
+    if section is None:
+        section = load_config(None)["algorithms"]
+    return check_keys(section, DEFAULTS, "algorithms")
