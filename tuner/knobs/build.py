@@ -64,7 +64,7 @@ def build_knobs(model: Any, *, config: Mapping[str, Any] | str | None = None,
     settings = knob_settings(config)
     surrogate = model.surrogate() if hasattr(model, "surrogate") else model
     names = tuple(surrogate.corrector_names)
-    phases = corrector_phases(model) if hasattr(model, "lattice") else None
+    phases = corrector_phases(model.lattice, names) if hasattr(model, "lattice") else None
     facts: dict[str, Any] = {
         "model_seed": getattr(model, "seed", None),
         "model_state": getattr(model, "state", None),

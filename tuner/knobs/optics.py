@@ -25,10 +25,20 @@ def vertical_phases(lattice: Any, indices: Sequence[int]) -> np.ndarray:
     return np.asarray(elem["mu"][:, 1], dtype=float)[inverse]
 
 
-def corrector_phases(ring: object) -> np.ndarray:
-    """mu_y [rad] at every corrector of a ring exposing ``lattice``, ``kicker_indices``, ``skew_indices``."""
-    indices = np.concatenate([np.asarray(ring.kicker_indices), np.asarray(ring.skew_indices)])  # type: ignore[attr-defined]
-    return vertical_phases(ring.lattice, indices)  # type: ignore[attr-defined]
+def element_indices(lattice: Any, names: Sequence[str]) -> np.ndarray:
+    """Index of the one element called ``name`` (its ``FamName``) for each name; ValueError otherwise."""
+    where: dict[str, list[int]] = {}
+    for i, element in enumerate(lattice):
+        where.setdefault(element.FamName, []).append(i)
+    bad = [n for n in names if len(where.get(n, [])) != 1]
+    if bad:
+        raise ValueError(f"lattice has no single element named {bad[:5]}{' ...' if len(bad) > 5 else ''}")
+    return np.array([where[n][0] for n in names], dtype=int)
+
+
+def corrector_phases(lattice: Any, corrector_names: Sequence[str]) -> np.ndarray:
+    """mu_y [rad] at each named corrector of a pyAT lattice, in the order of ``corrector_names``."""
+    return vertical_phases(lattice, element_indices(lattice, corrector_names))
 
 
 def count_crests(phases: np.ndarray, components: np.ndarray) -> int:
