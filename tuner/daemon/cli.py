@@ -1,0 +1,30 @@
+"""``tuner daemon``: run the tuning service."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from iocsim.config import ConfigError
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``tuner daemon [--config FILE]``."""
+    parser = subparsers.add_parser("daemon", help="run the tuning daemon (serves TUNER: control PVs)",
+                                   description="Run the tuning daemon until SIGINT or SIGTERM.")
+    parser.add_argument("--config", default=None, help="configuration file (default: the packaged config/cesr.yaml)")
+    parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    parser.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.getLogger("caproto").setLevel(logging.WARNING)
+    from tuner.daemon.service import run_daemon
+
+    try:
+        return run_daemon(args.config)
+    except ConfigError as exc:
+        print(f"tuner daemon: {exc}", file=sys.stderr)
+        return 2

@@ -1,0 +1,208 @@
+"""The accelerator seen over Channel Access: the only module that imports ``epics``.
+
+:class:`Machine` connects the PVs named in the ``daemon.machine`` settings,
+reads the VBSM (fresh readings only, by timestamp), the undulator BPMs and the
+beam current, writes corrector setpoints, and watches for faults: beam loss,
+a stale, NaN or out-of-range VBSM, a disconnected PV.  Values cross this
+boundary in PV units, except :meth:`read_vbsm` and :meth:`undulator_orbit`
+which return metres.  Create and use it from one worker thread.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import epics
+import numpy as np
+
+
+class MachineFault(RuntimeError):
+    """The machine is not fit for tuning right now; the message says why (for TUNER:MSG)."""
+
+
+class Interrupted(RuntimeError):
+    """A wait was cut short because an operator command needs attention."""
+
+
+def setpoint_names(machine: Mapping[str, Any]) -> list[str]:
+    """The corrector setpoint PVs, kickers first then skew quads (81 by default)."""
+    kicks = [machine["kicker_setpoint"].format(n=n) for n in range(1, machine["kicker_count"] + 1)]
+    skews = [machine["skew_setpoint"].format(n=n) for n in range(1, machine["skew_count"] + 1)]
+    return kicks + skews
+
+
+def corrector_names(machine: Mapping[str, Any]) -> list[str]:
+    """Corrector names in setpoint order, as knob files name them (``VKICK01``... ``SKQ24``)."""
+    kicks = [machine["kicker_name"].format(n=n) for n in range(1, machine["kicker_count"] + 1)]
+    skews = [machine["skew_name"].format(n=n) for n in range(1, machine["skew_count"] + 1)]
+    return kicks + skews
+
+
+class Machine:
+    """Channel Access access to correctors, VBSM, undulator BPMs and beam current.
+
+    Args:
+        machine: the ``daemon.machine`` settings.
+        watch: the ``daemon.watch`` settings (fault thresholds).
+        interrupt: set by the control server when a command should cut waits short.
+    """
+
+    def __init__(self, machine: Mapping[str, Any], watch: Mapping[str, Any], interrupt: threading.Event) -> None:
+        self.cfg = dict(machine)
+        self.watch = dict(watch)
+        self.interrupt = interrupt
+        self.setpoint_pvs = setpoint_names(machine)
+        self._lost: set[str] = set()
+        self._vbsm: list[tuple[float, float, float, float]] = []  # value, server stamp, wall and monotonic arrival
+        self._vbsm_cond = threading.Condition()
+        self._pvs: dict[str, epics.PV] = {}
+
+    @property
+    def scales(self) -> np.ndarray:
+        """SI value of one PV unit for each setpoint (rad per kicker unit, 1/m per skew unit)."""
+        return np.array(
+            [self.cfg["kicker_scale"]] * self.cfg["kicker_count"] + [self.cfg["skew_scale"]] * self.cfg["skew_count"]
+        )
+
+    def connect(self) -> None:
+        """Connect every PV; raise :class:`MachineFault` naming the ones that did not connect."""
+        epics.ca.use_initial_context()
+        for name in [*self.setpoint_pvs, *self.cfg["undulator_bpms"]]:
+            self._pvs[name] = epics.PV(name, connection_callback=self._on_connection, auto_monitor=False)
+        self._pvs[self.cfg["vbsm"]] = epics.PV(
+            self.cfg["vbsm"], connection_callback=self._on_connection, callback=self._on_vbsm, auto_monitor=True
+        )
+        self._pvs[self.cfg["beam_current"]] = epics.PV(
+            self.cfg["beam_current"], connection_callback=self._on_connection, auto_monitor=True
+        )
+        deadline = time.monotonic() + self.cfg["connect_timeout"]
+        for pv in self._pvs.values():
+            pv.wait_for_connection(timeout=max(0.01, deadline - time.monotonic()))
+        missing = [n for n, pv in self._pvs.items() if not pv.connected]
+        if missing:
+            raise MachineFault(f"{len(missing)} PV(s) did not connect within {self.cfg['connect_timeout']} s: {missing[:4]}")
+
+    def close(self) -> None:
+        """Disconnect all PVs."""
+        for pv in self._pvs.values():
+            pv.disconnect()
+        self._pvs.clear()
+
+    # -- reading ---------------------------------------------------------------
+    def read_setpoints(self) -> np.ndarray:
+        """The present corrector setpoints, read from the server (not a cache) [PV units]."""
+        values = [self._get(name) for name in self.setpoint_pvs]
+        return np.array(values, dtype=float)
+
+    def undulator_orbit(self) -> np.ndarray:
+        """Vertical orbit at the undulator BPMs [m]."""
+        return np.array([self._get(n) for n in self.cfg["undulator_bpms"]]) * self.cfg["bpm_scale"]
+
+    def beam_current(self) -> float:
+        """The stored beam current [PV units, e.g. mA]."""
+        return self._get(self.cfg["beam_current"])
+
+    def read_vbsm(self, n: int, interruptible: bool = True) -> np.ndarray:
+        """Wait for ``n`` VBSM readings newer than this call and return them [m].
+
+        Raises:
+            MachineFault: no fresh reading in time (stale), or one is NaN or out of range.
+            Interrupted: an operator command arrived while waiting.
+        """
+        max_age = self.watch["vbsm_max_age"]
+        with self._vbsm_cond:
+            start = len(self._vbsm)
+            last_arrival = time.monotonic()
+            while len(self._vbsm) < start + n:
+                if interruptible:
+                    self._raise_if_interrupted()
+                self._vbsm_cond.wait(0.05)
+                if len(self._vbsm) > start:
+                    last_arrival = max(last_arrival, self._vbsm[-1][3])
+                if time.monotonic() - last_arrival > max_age:
+                    raise MachineFault(f"VBSM {self.cfg['vbsm']} is stale: no new reading for {max_age:g} s")
+            fresh = self._vbsm[start : start + n]
+            del self._vbsm[: max(0, len(self._vbsm) - 4 * n)]
+        for value, stamp, arrival, _ in fresh:
+            self._check_vbsm(value, stamp, arrival)
+        return np.array([reading[0] for reading in fresh]) * self.cfg["vbsm_scale"]
+
+    def check(self) -> None:
+        """Raise :class:`MachineFault` if the beam is lost or a PV is disconnected."""
+        if self._lost:
+            raise MachineFault(f"PV disconnected: {sorted(self._lost)[:4]}")
+        current = self._pvs[self.cfg["beam_current"]].value
+        if current is None or not np.isfinite(current) or current < self.watch["min_current"]:
+            raise MachineFault(f"beam lost: current {current} below {self.watch['min_current']:g}")
+
+    # -- writing ---------------------------------------------------------------
+    def write_setpoints(self, values: np.ndarray) -> None:
+        """Write all setpoints and wait for every put to complete [PV units].
+
+        The caller has checked ``values`` against the limits (see ``safety``).
+
+        Raises:
+            MachineFault: a PV is disconnected or a put did not complete in time.
+        """
+        pvs = [self._pvs[name] for name in self.setpoint_pvs]
+        lost = [pv.pvname for pv in pvs if not pv.connected]
+        if lost:
+            raise MachineFault(f"cannot write, PV disconnected: {lost[:4]}")
+        for pv, value in zip(pvs, values, strict=True):
+            pv.put(float(value), wait=False, use_complete=True)
+        epics.ca.flush_io()
+        deadline = time.monotonic() + self.cfg["write_timeout"]
+        while not all(pv.put_complete for pv in pvs):
+            if time.monotonic() > deadline:
+                late = [pv.pvname for pv in pvs if not pv.put_complete]
+                raise MachineFault(f"setpoint writes not confirmed within {self.cfg['write_timeout']} s: {late[:4]}")
+            time.sleep(0.002)
+
+    def wait(self, seconds: float, interruptible: bool = True) -> None:
+        """Sleep ``seconds``; if ``interruptible``, raise :class:`Interrupted` as soon as a command arrives."""
+        if not interruptible:
+            time.sleep(seconds)
+        elif self.interrupt.wait(seconds):
+            raise Interrupted("operator command")
+
+    # -- internals -------------------------------------------------------------
+    def _get(self, name: str) -> float:
+        pv = self._pvs[name]
+        value = pv.get(use_monitor=False, timeout=self.cfg["connect_timeout"])
+        if value is None:
+            raise MachineFault(f"cannot read {name}: disconnected or timed out")
+        return float(value)
+
+    def _check_vbsm(self, value: float, stamp: float, arrival: float) -> None:
+        name = self.cfg["vbsm"]
+        if not np.isfinite(value):
+            raise MachineFault(f"VBSM {name} reading is NaN")
+        if not self.watch["vbsm_low"] <= value <= self.watch["vbsm_high"]:
+            raise MachineFault(
+                f"VBSM {name} reading {value:g} out of range [{self.watch['vbsm_low']:g}, {self.watch['vbsm_high']:g}]"
+            )
+        if stamp and arrival - stamp > self.watch["vbsm_max_age"]:
+            raise MachineFault(f"VBSM {name} is stale: its timestamp is {arrival - stamp:.1f} s old")
+
+    def _raise_if_interrupted(self) -> None:
+        if self.interrupt.is_set():
+            raise Interrupted("operator command")
+
+    def _on_vbsm(self, value: Any = None, timestamp: float = 0.0, **_: Any) -> None:
+        try:
+            reading = float(value)
+        except (TypeError, ValueError):
+            reading = float("nan")
+        with self._vbsm_cond:
+            self._vbsm.append((reading, float(timestamp or 0.0), time.time(), time.monotonic()))
+            self._vbsm_cond.notify_all()
+
+    def _on_connection(self, pvname: str = "", conn: bool = False, **_: Any) -> None:
+        if conn:
+            self._lost.discard(pvname)
+        else:
+            self._lost.add(pvname)
+
