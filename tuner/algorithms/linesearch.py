@@ -67,11 +67,14 @@ def fit_minimum(alphas: np.ndarray, values: np.ndarray, delta: float, window: fl
     """Minimum of a parabola fitted to ``values(alphas)``, with outlier rejection.
 
     One outlier is dropped and the fit redone; two or more mean no fit
+    (the test is skipped when the residuals are pure rounding)
     (``None``).  The minimum is sought within ``window * delta`` of the best
     measured point (and inside the measured range).  Returns ``(alpha, fitted value)``.
     """
     coeffs = np.polyfit(alphas, values, 2)
-    out = outlier1d(values - np.polyval(coeffs, alphas))
+    residuals = values - np.polyval(coeffs, alphas)
+    exact = np.ptp(residuals) <= 1e-9 * np.abs(values).max()  # rounding only: the gap test would be noise
+    out = np.array([], dtype=int) if exact else outlier1d(residuals)
     if out.size > 1:
         return None
     if out.size == 1:

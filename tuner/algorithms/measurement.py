@@ -58,7 +58,7 @@ def average_beam_size(readings: Any, window: float = WINDOW, min_good: int = MIN
         raise ValueError(f"window must be >= 0 m, got {window!r}")
     if int(min_good) != min_good or min_good < 1:
         raise ValueError(f"min_good must be a positive integer, got {min_good!r}")
-    good = values[values <= values.min() + window]
+    good = values[values - values.min() <= window * (1 + 1e-9)]  # inclusive despite rounding
     n = good.size
     stderr = float(good.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
     return Measurement(float(good.mean()), stderr, n, 1, n < min_good)
