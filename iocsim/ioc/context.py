@@ -1,0 +1,87 @@
+"""caproto's asyncio server, fixed for three pitfalls of caproto 1.3.
+
+* Accepted TCP sockets get ``TCP_NODELAY``: without it a put acknowledgement
+  can sit behind the client's delayed ACK, adding 40-50 ms to every
+  put-with-callback.
+* The TCP port is owned exclusively: caproto would silently move to a random
+  port when ``EPICS_CA_SERVER_PORT`` is taken while its UDP socket (with
+  ``SO_REUSEPORT``) shares the port with the other server, leaving one of the
+  two unreachable.  :func:`bind_tcp` fails instead, before the ring is built.
+* Beacons go only to ``EPICS_CAS_BEACON_ADDR_LIST`` (set to the served
+  interfaces by the command line unless given), and a beacon that nobody
+  receives (no repeater running) is not logged as an error every time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import socket
+from typing import Any
+
+import caproto as ca
+from caproto.asyncio.server import Context
+
+log = logging.getLogger(__name__)
+
+
+class PortInUseError(RuntimeError):
+    """The requested Channel Access port is already served on an interface."""
+
+
+def bind_tcp(interfaces: list[str], port: int) -> dict[str, socket.socket]:
+    """Bind a listening-ready TCP socket on ``port`` on each interface.
+
+    Raises:
+        PortInUseError: ``port`` is taken on one of the interfaces.
+    """
+    sockets: dict[str, socket.socket] = {}
+    for interface in interfaces:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.setblocking(False)
+        try:
+            sock.bind((interface, port))
+        except OSError as exc:
+            sock.close()
+            for other in sockets.values():
+                other.close()
+            raise PortInUseError(f"cannot serve Channel Access on {interface}:{port}: {exc.strerror}") from exc
+        sockets[interface] = sock
+    return sockets
+
+
+class SimContext(Context):
+    """An asyncio caproto server on pre-bound sockets, with TCP_NODELAY.
+
+    Args:
+        pvdb: PV name to channel data.
+        sockets: from :func:`bind_tcp`; their interfaces are served.
+    """
+
+    def __init__(self, pvdb: dict[str, Any], sockets: dict[str, socket.socket]) -> None:
+        super().__init__(pvdb, list(sockets))
+        self._bound = sockets
+        self.ca_server_port = next(iter(sockets.values())).getsockname()[1]
+
+    async def _bind_tcp_sockets_with_consistent_port_number(self, make_socket):
+        return self.ca_server_port, dict(self._bound)
+
+    async def tcp_handler(self, client, addr):
+        sock = client.writer.get_extra_info("socket")
+        if sock is not None:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        await super().tcp_handler(client, addr)
+
+    async def broadcast_beacon_loop(self):
+        period, max_period = 0.02, float(self.environ["EPICS_CAS_BEACON_PERIOD"])
+        while True:
+            for address, (interface, sock) in self.beacon_socks.items():
+                beacon = ca.Beacon(13, self.port, self.beacon_count, interface)
+                try:
+                    await sock.send(self.broadcaster.send(beacon))
+                except OSError as exc:  # nobody listening on the beacon port
+                    log.debug("beacon to %s:%d not delivered: %s", *address, exc)
+            self.beacon_count += 1
+            period = min(max_period, period * 2)
+            await asyncio.sleep(period)

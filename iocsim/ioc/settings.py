@@ -1,0 +1,173 @@
+"""The ``ioc`` section of the configuration: PV names, units, limits, rates.
+
+Every key has a default here, so an empty section works.  PV name templates
+are Python format strings with one field ``n``, the 1-based index of the
+device within its family (``CESR:VKICK:{n:02d}:SP`` gives ``CESR:VKICK:05:SP``).
+Magnet limits and values on the PVs are in operator units (``egu``); the
+ring works in SI units, converted with :data:`UNIT_SCALES`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from iocsim.config import ConfigError, check_keys
+from iocsim.vbsm import DEFAULTS as VBSM_NOISE_DEFAULTS
+
+#: SI value of one operator unit, for the units a PV may be given.
+UNIT_SCALES: dict[str, float] = {
+    "rad": 1.0,
+    "mrad": 1e-3,
+    "urad": 1e-6,
+    "1/m": 1.0,
+    "m": 1.0,
+    "mm": 1e-3,
+    "um": 1e-6,
+}
+
+_MAGNET_DEFAULTS = {"egu": "", "precision": 3, "drvl": 0.0, "drvh": 0.0}
+
+DEFAULTS: dict[str, Any] = {
+    "settle_time": 0.5,
+    "vbsm_rate": 10.0,
+    "orbit_rate": 5.0,
+    "beam_current": 200.0,
+    "current_noise": 0.05,
+    "pv": {
+        "kicker_sp": "CESR:VKICK:{n:02d}:SP",
+        "kicker_rb": "CESR:VKICK:{n:02d}:RB",
+        "skew_sp": "CESR:SKQ:{n:02d}:SP",
+        "skew_rb": "CESR:SKQ:{n:02d}:RB",
+        "vbsm": "CESR:VBSM:SIGY",
+        "bpm": "CESR:BPM:{n:03d}:Y",
+        "undulator_bpm": "CESR:UND:BPM:{n}:Y",
+        "current": "CESR:BEAM:CURRENT",
+        "sim_prefix": "CESR:SIM:",
+    },
+    "kickers": {**_MAGNET_DEFAULTS, "egu": "urad", "precision": 3, "drvl": -2000.0, "drvh": 2000.0},
+    "skew_quads": {**_MAGNET_DEFAULTS, "egu": "1/m", "precision": 6, "drvl": -0.05, "drvh": 0.05},
+    "bpm": {"egu": "mm", "precision": 4},
+    "vbsm": {"egu": "um", "precision": 2},
+    "vbsm_noise": dict(VBSM_NOISE_DEFAULTS),
+}
+
+
+@dataclass(frozen=True)
+class MagnetFamily:
+    """PV layout of one magnet family (kickers or skew quads)."""
+
+    sp: str
+    rb: str
+    egu: str
+    precision: int
+    drvl: float
+    drvh: float
+
+    @property
+    def scale(self) -> float:
+        """SI value of one operator unit."""
+        return UNIT_SCALES[self.egu]
+
+    def sp_name(self, n: int) -> str:
+        """Setpoint PV of the ``n``-th magnet (1-based)."""
+        return self.sp.format(n=n)
+
+    def rb_name(self, n: int) -> str:
+        """Readback PV of the ``n``-th magnet (1-based)."""
+        return self.rb.format(n=n)
+
+
+@dataclass(frozen=True)
+class IocSettings:
+    """Checked contents of the ``ioc`` section (see :data:`DEFAULTS`)."""
+
+    settle_time: float
+    vbsm_rate: float
+    orbit_rate: float
+    beam_current: float
+    current_noise: float
+    pv: dict[str, str]
+    kickers: MagnetFamily
+    skew_quads: MagnetFamily
+    bpm: dict[str, Any]
+    vbsm: dict[str, Any]
+    vbsm_noise: dict[str, float]
+
+    def sim(self, suffix: str) -> str:
+        """Name of a simulation-control PV, e.g. ``sim("TOKEN")``."""
+        return self.pv["sim_prefix"] + suffix
+
+    def bpm_name(self, n: int) -> str:
+        """PV of the ``n``-th ring BPM (1-based)."""
+        return self.pv["bpm"].format(n=n)
+
+    def undulator_bpm_name(self, n: int) -> str:
+        """PV of the ``n``-th undulator BPM (1-based)."""
+        return self.pv["undulator_bpm"].format(n=n)
+
+
+def _number(where: str, value: Any, low: float | None = None, high: float | None = None) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where} must be a number, got {value!r}")
+    if (low is not None and value < low) or (high is not None and value > high):
+        raise ConfigError(f"{where} = {value!r} is outside [{low}, {high}]")
+    return float(value)
+
+
+def _egu(where: str, value: Any) -> str:
+    if value not in UNIT_SCALES:
+        raise ConfigError(f"{where} = {value!r} is not a supported unit; known: {sorted(UNIT_SCALES)}")
+    return value
+
+
+def _template(where: str, value: Any) -> str:
+    if not isinstance(value, str) or not value:
+        raise ConfigError(f"{where} must be a non-empty string, got {value!r}")
+    try:
+        value.format(n=1)
+    except (KeyError, IndexError, ValueError) as exc:
+        raise ConfigError(f"{where} = {value!r} is not a valid name template with field {{n}}: {exc}") from exc
+    return value
+
+
+def _family(where: str, values: Mapping[str, Any], sp: str, rb: str) -> MagnetFamily:
+    drvl = _number(f"{where}.drvl", values["drvl"])
+    drvh = _number(f"{where}.drvh", values["drvh"])
+    if not drvl < drvh:
+        raise ConfigError(f"{where}: drvl ({drvl}) must be below drvh ({drvh})")
+    return MagnetFamily(
+        sp=sp,
+        rb=rb,
+        egu=_egu(f"{where}.egu", values["egu"]),
+        precision=int(_number(f"{where}.precision", values["precision"], 0, 12)),
+        drvl=drvl,
+        drvh=drvh,
+    )
+
+
+def load_settings(section: Mapping[str, Any] | None) -> IocSettings:
+    """Check the ``ioc`` section and return it as :class:`IocSettings`.
+
+    Raises:
+        ConfigError: an unknown key or a bad value, named in the message.
+    """
+    values = check_keys(section or {}, DEFAULTS, "ioc")
+    pv = {key: _template(f"ioc.pv.{key}", value) for key, value in values["pv"].items()}
+    for key in ("bpm", "vbsm"):
+        _egu(f"ioc.{key}.egu", values[key]["egu"])
+        _number(f"ioc.{key}.precision", values[key]["precision"], 0, 12)
+    return IocSettings(
+        settle_time=_number("ioc.settle_time", values["settle_time"], 0.0, 600.0),
+        vbsm_rate=_number("ioc.vbsm_rate", values["vbsm_rate"], 0.01, 1000.0),
+        orbit_rate=_number("ioc.orbit_rate", values["orbit_rate"], 0.01, 1000.0),
+        beam_current=_number("ioc.beam_current", values["beam_current"], 0.0),
+        current_noise=_number("ioc.current_noise", values["current_noise"], 0.0),
+        pv=pv,
+        kickers=_family("ioc.kickers", values["kickers"], pv["kicker_sp"], pv["kicker_rb"]),
+        skew_quads=_family("ioc.skew_quads", values["skew_quads"], pv["skew_sp"], pv["skew_rb"]),
+        bpm=dict(values["bpm"]),
+        vbsm=dict(values["vbsm"]),
+        vbsm_noise=dict(values["vbsm_noise"]),
+    )
