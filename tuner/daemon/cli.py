@@ -21,6 +21,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def _run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     logging.getLogger("caproto").setLevel(logging.WARNING)
+    logging.getLogger("caproto.ctx").setLevel(logging.CRITICAL)  # beacon errors without a repeater
     from tuner.daemon.service import run_daemon
 
     try:

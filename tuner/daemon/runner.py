@@ -153,8 +153,11 @@ class Runner:
             self._say(decision.message)
             return
         log.info(decision.message)
-        self.publish(STATE=decision.state, FAULTS=self.core.faults)
-        self._say(decision.message)
+        # DONE is shown only once the final setting is applied and measured.
+        show_after = Action.END_RUN in decision.actions
+        if not show_after:
+            self.publish(STATE=decision.state, FAULTS=self.core.faults)
+            self._say(decision.message)
         if self.journal:
             self.journal.append("event", state=decision.state.name, message=decision.message)
         for action in decision.actions:
@@ -164,6 +167,8 @@ class Runner:
                 log.warning("%s failed: %s", action.name, exc)
                 self._feed(Event.FAILED, f"{action.name} failed: {exc}")
                 return
+        if show_after:
+            self.publish(STATE=decision.state, FAULTS=self.core.faults)
 
     def _act(self, action: Action, params: Mapping[str, Any] | None) -> None:
         if action is Action.BEGIN_RUN:
