@@ -1,6 +1,25 @@
 # Configuration of the simulated CESR-like ring, its soft IOC and the tuner.
 # Every key is documented in docs/; unknown keys are refused with an error.
 ring: {}
+ioc:
+  # Soft IOC (docs/iocsim.md).  Times in s, rates in Hz, current in mA.
+  settle_time: 0.5        # magnet ramp time; --settle-time overrides
+  vbsm_rate: 10.0         # beam-size monitor updates; --rate overrides
+  orbit_rate: 5.0         # BPM updates
+  beam_current: 200.0
+  current_noise: 0.05
+  # PV names; {n} is the 1-based index within the family.
+  pv: {kicker_sp: "CESR:VKICK:{n:02d}:SP", kicker_rb: "CESR:VKICK:{n:02d}:RB",
+       skew_sp: "CESR:SKQ:{n:02d}:SP", skew_rb: "CESR:SKQ:{n:02d}:RB",
+       vbsm: "CESR:VBSM:SIGY", bpm: "CESR:BPM:{n:03d}:Y", undulator_bpm: "CESR:UND:BPM:{n}:Y",
+       current: "CESR:BEAM:CURRENT", sim_prefix: "CESR:SIM:"}
+  # Operator units and drive limits (DRVL/DRVH) of the magnet setpoints.
+  kickers: {egu: urad, precision: 3, drvl: -2000.0, drvh: 2000.0}
+  skew_quads: {egu: 1/m, precision: 6, drvl: -0.05, drvh: 0.05}
+  bpm: {egu: mm, precision: 4}
+  vbsm: {egu: um, precision: 2}
+  # VBSM noise [m]: Gaussian core (relative, absolute floor) plus a high-side exponential tail.
+  vbsm_noise: {relative_resolution: 0.04, absolute_resolution: 5.0e-7, tail_probability: 0.3, tail_scale: 6.0e-6}
 knobs:
   # Knobs taken by KnobSet.subset() without an argument (the paper's 8).
   count: 8

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
-import io
 import logging
 import os
 import signal
@@ -126,17 +124,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"iocsim: error: {exc} (is another IOC running? pick another EPICS_CA_SERVER_PORT)", file=sys.stderr)
         return 3
 
+    from iocsim.ioc.model import ModelWorker
     from iocsim.ioc.server import SimIOC
-    from iocsim.ring import SimulatedRing
 
     token = args.token or uuid.uuid4().hex
     signal.signal(signal.SIGTERM, _interrupt)
     if args.parent_pid is not None:
         threading.Thread(target=_watch_parent, args=(args.parent_pid,), daemon=True, name="parent-watch").start()
     try:
-        with contextlib.redirect_stdout(io.StringIO() if not args.verbose else sys.stdout):
-            ring = SimulatedRing(args.seed, args.state, config)
-        ioc = SimIOC(ring, settings, seed=args.seed, state=args.state, token=token,
+        model = ModelWorker(args.seed, args.state, config)
+        ioc = SimIOC(model, settings, seed=args.seed, state=args.state, token=token,
                      settle_time=args.settle_time, vbsm_rate=args.rate)
     except KeyboardInterrupt:
         print("iocsim stopped before it was ready", flush=True)

@@ -45,14 +45,17 @@ class MagnetBank:
         self._duration[index] = self.settle_time
         self.setpoints[index] = value
 
-    def output(self, now: float) -> np.ndarray:
-        """Actual magnet values at time ``now`` [SI]."""
+    def output(self, now: float, indices: list[int] | None = None) -> np.ndarray:
+        """Actual values at time ``now`` of magnets ``indices`` (default all) [SI]."""
+        pick = slice(None) if indices is None else np.asarray(indices, dtype=int)
+        duration, t0 = self._duration[pick], self._t0[pick]
         with np.errstate(invalid="ignore", divide="ignore"):
-            fraction = np.where(self._duration > 0, (now - self._t0) / self._duration, 1.0)
-        fraction = np.clip(fraction, 0.0, 1.0)
-        values = self._start + (self.setpoints - self._start) * fraction
+            fraction = np.clip(np.where(duration > 0, (now - t0) / duration, 1.0), 0.0, 1.0)
+        start = self._start[pick]
+        values = start + (self.setpoints[pick] - start) * fraction
         if self._stuck is not None:
-            values[self._stuck] = self._stuck_value
+            stuck = np.arange(len(self))[pick] == self._stuck
+            values[stuck] = self._stuck_value
         return values
 
     def settle_deadline(self, index: int) -> float:

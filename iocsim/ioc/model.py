@@ -1,24 +1,34 @@
-"""The ring model behind the IOC, evaluated on one worker thread.
+"""The ring model behind the IOC, evaluated in a worker process.
 
-All calls into the ring go through :class:`ModelWorker`, whose single worker
-thread serialises them; the server's event loop only awaits the results, so
-Channel Access traffic keeps flowing while pyAT recomputes.  Recomputation
-requests that arrive while one is running are coalesced: only the newest
-magnet values are evaluated next.
+The :class:`~iocsim.ring.SimulatedRing` lives in one spawned worker process
+(pyAT's tracking holds the GIL for ~10 ms per pass, so a worker *thread*
+would stall Channel Access traffic while it computes).  The server's event
+loop only awaits results.  Requests are coalesced: a recomputation starts
+once requests have paused for :data:`QUIET_TIME` and uses only the newest
+magnet values.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import io
 import logging
+import multiprocessing
+import time
 from collections.abc import Awaitable, Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 log = logging.getLogger(__name__)
+
+#: A recomputation starts only after requests have paused this long [s], so a
+#: burst of setpoint writes is acknowledged before the physics runs.
+QUIET_TIME = 0.01
 
 
 @dataclass(frozen=True)
@@ -30,71 +40,130 @@ class Snapshot:
     count: int
 
 
+@dataclass(frozen=True)
+class RingLayout:
+    """What the IOC needs to know about the ring to build its PVs."""
+
+    kicker_names: list[str]
+    skew_names: list[str]
+    bpm_names: list[str]
+    undulator_bpm_names: list[str]
+    correctors: np.ndarray
+
+    @property
+    def corrector_names(self) -> list[str]:
+        """Kickers then skew quads, the ring's corrector order."""
+        return self.kicker_names + self.skew_names
+
+
+# --- functions run in the worker process ------------------------------------
+_ring: Any = None
+_bpm_rng: np.random.Generator | None = None
+
+
+def _build(seed: int, state: str, config: Any) -> None:
+    global _ring, _bpm_rng
+    from iocsim.ring import SimulatedRing
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        _ring = SimulatedRing(seed, state, config)
+    _bpm_rng = np.random.default_rng([seed, 2])
+
+
+def _layout() -> RingLayout:
+    return RingLayout(list(_ring.kicker_names), list(_ring.skew_names), list(_ring.bpm_names),
+                      list(_ring.undulator_bpm_names), np.asarray(_ring.correctors(), dtype=float))
+
+
+def _evaluate(values: np.ndarray) -> tuple[float, float]:
+    _ring.set_correctors(values)
+    return float(_ring.beam_size()), float(_ring.vertical_emittance())
+
+
+def _orbit() -> tuple[np.ndarray, np.ndarray]:
+    return (np.asarray(_ring.bpm_readings(_bpm_rng), dtype=float),
+            np.asarray(_ring.undulator_bpm_readings(_bpm_rng), dtype=float))
+
+
+# --- the IOC side -------------------------------------------------------------
 class ModelWorker:
-    """Owns the ring and evaluates it off the event loop.
+    """Builds the ring in a worker process and evaluates it there.
+
+    Construction blocks until the ring is built (seconds).
 
     Args:
-        ring: a :class:`iocsim.ring.SimulatedRing` (or its surrogate).
-        seed: seeds the BPM noise stream.
+        seed: ring seed (also seeds the BPM noise stream).
+        state: ring state name.
+        config: configuration handed to the ring (path, mapping or ``None``).
     """
 
-    def __init__(self, ring: Any, seed: int) -> None:
-        self.ring = ring
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="iocsim-physics")
-        self._bpm_rng = np.random.default_rng([seed, 2])
+    def __init__(self, seed: int, state: str, config: Any) -> None:
+        self._executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=_build, initargs=(seed, state, config))
+        try:
+            self.layout: RingLayout = self._executor.submit(_layout).result()
+            beam_size, emittance = self._executor.submit(_evaluate, self.layout.correctors).result()
+        except BaseException:
+            self.close()
+            raise
+        self._count = 1
+        self.snapshot = Snapshot(beam_size, emittance, self._count)
         self._pending: np.ndarray | None = None
         self._wake = asyncio.Event()
-        self._count = 0
         self._running = False
-        self.snapshot = self._evaluate(np.asarray(ring.correctors(), dtype=float))
-
-    def _evaluate(self, values: np.ndarray) -> Snapshot:
-        self.ring.set_correctors(values)
-        self._count += 1
-        return Snapshot(float(self.ring.beam_size()), float(self.ring.vertical_emittance()), self._count)
+        self._last_request = 0.0
 
     def read_orbit(self) -> tuple[np.ndarray, np.ndarray]:
-        """Noisy ring and undulator BPM readings [m], on the calling thread (use before serving)."""
-        return (np.asarray(self.ring.bpm_readings(self._bpm_rng), dtype=float),
-                np.asarray(self.ring.undulator_bpm_readings(self._bpm_rng), dtype=float))
+        """Noisy ring and undulator BPM readings [m], waiting here (use before serving)."""
+        return self._executor.submit(_orbit).result()
 
     def request(self, values: np.ndarray) -> None:
         """Ask for the machine to be recomputed with magnet ``values`` [SI]."""
         self._pending = np.array(values, dtype=float)
+        self._last_request = time.monotonic()
         self._wake.set()
-
-    async def run(self, on_snapshot: Callable[[Snapshot], Awaitable[None]]) -> None:
-        """Serve recomputation requests forever, calling ``on_snapshot`` after each.
-
-        A model that fails (e.g. no closed orbit for extreme magnet values)
-        gives a snapshot of NaNs: the beam is lost until the magnets change.
-        """
-        loop = asyncio.get_running_loop()
-        while True:
-            await self._wake.wait()
-            self._wake.clear()
-            values, self._pending = self._pending, None
-            if values is None:
-                continue
-            self._running = True
-            try:
-                self.snapshot = await loop.run_in_executor(self._executor, self._evaluate, values)
-            except Exception:
-                log.exception("ring model failed for the present magnet values")
-                self.snapshot = Snapshot(float("nan"), float("nan"), self._count)
-            finally:
-                self._running = False
-            await on_snapshot(self.snapshot)
 
     @property
     def idle(self) -> bool:
         """Whether no recomputation is pending or running."""
         return self._pending is None and not self._running
 
+    async def run(self, on_snapshot: Callable[[Snapshot], Awaitable[None]]) -> None:
+        """Serve recomputation requests forever, calling ``on_snapshot`` after each.
+
+        A model that fails (e.g. no closed orbit for extreme magnet values)
+        gives a snapshot of NaNs: the beam is lost until the magnets change.
+
+        Raises:
+            BrokenProcessPool: the worker process died.
+        """
+        loop = asyncio.get_running_loop()
+        while True:
+            await self._wake.wait()
+            self._wake.clear()
+            while (quiet := self._last_request + QUIET_TIME - time.monotonic()) > 0:
+                await asyncio.sleep(quiet)
+            values, self._pending = self._pending, None
+            if values is None:
+                continue
+            self._running = True
+            self._count += 1
+            try:
+                beam_size, emittance = await loop.run_in_executor(self._executor, _evaluate, values)
+            except BrokenProcessPool:
+                raise
+            except Exception:
+                log.exception("ring model failed for the present magnet values")
+                beam_size = emittance = float("nan")
+            finally:
+                self._running = False
+            self.snapshot = Snapshot(beam_size, emittance, self._count)
+            await on_snapshot(self.snapshot)
+
     async def orbit(self) -> tuple[np.ndarray, np.ndarray]:
         """Noisy ring and undulator BPM readings [m]."""
-        return await asyncio.get_running_loop().run_in_executor(self._executor, self.read_orbit)
+        return await asyncio.get_running_loop().run_in_executor(self._executor, _orbit)
 
     def close(self) -> None:
-        """Stop the worker thread after the running evaluation."""
+        """Stop the worker process."""
         self._executor.shutdown(wait=True, cancel_futures=True)

@@ -2,7 +2,7 @@
 
 :class:`SimIOC` builds the PV database from the ``ioc`` settings and the
 ring's device names, and runs the background tasks: magnet ramps, physics
-recomputation (on the model's worker thread), the beam-size monitor, the
+recomputation (in the model's worker process), the beam-size monitor, the
 orbit, the beam current and the heartbeat.  Values on PVs are in operator
 units (see each PV's EGU); everything behind them is SI.
 
@@ -51,7 +51,7 @@ class SimIOC:
     """The PV database and background tasks of the simulated ring.
 
     Args:
-        ring: a built :class:`iocsim.ring.SimulatedRing`.
+        model: the ring, built in its worker process.
         settings: the checked ``ioc`` section.
         seed: the ring's seed (also seeds every noise stream).
         state: the ring's starting state name.
@@ -60,22 +60,23 @@ class SimIOC:
         vbsm_rate: beam-size update rate [Hz]; ``None`` takes the settings'.
     """
 
-    def __init__(self, ring: Any, settings: IocSettings, *, seed: int, state: str, token: str,
+    def __init__(self, model: ModelWorker, settings: IocSettings, *, seed: int, state: str, token: str,
                  settle_time: float | None = None, vbsm_rate: float | None = None) -> None:
         if len(token) > 40:
             raise ValueError(f"token must be at most 40 characters, got {len(token)}")
         self.settings = settings
-        self.names = list(ring.corrector_names)
-        n_kickers = len(ring.kicker_names)
+        layout = model.layout
+        self.names = layout.corrector_names
+        n_kickers = len(layout.kicker_names)
         self.families = [settings.kickers] * n_kickers + [settings.skew_quads] * (len(self.names) - n_kickers)
         self.scales = np.array([family.scale for family in self.families])
         settle = settings.settle_time if settle_time is None else float(settle_time)
         self.vbsm_period = 1.0 / (settings.vbsm_rate if vbsm_rate is None else float(vbsm_rate))
         self.orbit_period = 1.0 / settings.orbit_rate
-        self.bank = MagnetBank(np.asarray(ring.correctors(), dtype=float), settle)
+        self.bank = MagnetBank(layout.correctors, settle)
         self.faults = Faults()
         self.drift = KickerDrift(len(self.names), np.arange(len(self.names)) < n_kickers, seed)
-        self.model = ModelWorker(ring, seed)
+        self.model = model
         self.noise = VBSMNoise(settings.vbsm_noise)
         self._vbsm_rng = np.random.default_rng([seed, 1])
         self._current_rng = np.random.default_rng([seed, 3])
@@ -169,10 +170,11 @@ class SimIOC:
             now = time.monotonic()
             self.bank.set(index, float(value) * self.scales[index], now)
             await post(channel, float(value))
-            self._ramp_wake.set()
-            while (remaining := self.bank.settle_deadline(index) - time.monotonic()) > 0:
-                await asyncio.sleep(remaining)
-            await self._publish_readbacks()
+            if self.bank.settle_deadline(index) > now:
+                self._ramp_wake.set()
+                while (remaining := self.bank.settle_deadline(index) - time.monotonic()) > 0:
+                    await asyncio.sleep(remaining)
+            await self._publish_readbacks([index])
             self._request_model()
             return SkipWrite
         return hook
@@ -220,11 +222,13 @@ class SimIOC:
         now = time.monotonic()
         self.model.request(self.bank.output(now) + self.drift.offset(now))
 
-    async def _publish_readbacks(self) -> None:
-        values = self.bank.output(time.monotonic()) / self.scales
-        for index in np.flatnonzero(values != self._published_rb):
-            await post(self.rb[index], float(values[index]))
-        self._published_rb = values
+    async def _publish_readbacks(self, indices: list[int] | None = None) -> None:
+        """Post the readbacks that changed (of ``indices``, or of every magnet)."""
+        values = self.bank.output(time.monotonic(), indices) / self.scales[indices or slice(None)]
+        for index, value in zip(indices or range(len(values)), values):
+            if value != self._published_rb[index]:
+                self._published_rb[index] = value
+                await post(self.rb[index], float(value))
 
     async def _on_snapshot(self, snap: Snapshot) -> None:
         await post(self.sim["SIGY_TRUE"], snap.beam_size / self.vbsm_scale)
@@ -296,5 +300,5 @@ class SimIOC:
         await asyncio.gather(*tasks)
 
     def close(self) -> None:
-        """Stop the physics worker thread."""
+        """Stop the physics worker process."""
         self.model.close()
