@@ -1,0 +1,182 @@
+"""Equilibrium beam envelope of a radiating ring, and the linear residuals behind it.
+
+:func:`equilibrium` is Ohmi's envelope method as in ``at.ohmi_envelope``, with
+the per-element loop replaced by one ``find_m66`` call over the exits of the
+radiating elements and batched numpy sums of their diffusion matrices:
+
+    B = sum_i T_i D_i T_i^T,  T_i = M_ring M_i^-1,   R = M R M^T + B,
+
+where ``D_i`` is element i's diffusion matrix at its exit and ``M_i`` the
+transfer matrix from the start (the VBSM source point) to that exit.
+
+:func:`residuals` writes the vertical mode emittance and the projected vertical
+beam size at the start as squared norms of real vectors that vary smoothly
+(to first order linearly) with the correctors.  In the gauge-fixed normal-mode
+basis ``A`` (each 2x2 block rotated so that A[2k, 2k+1] = 0), averaging over
+betatron phase gives
+
+    eps_y = sum_i |(A^-1 T_i L_i)[2:4]|^2 / (2 (1 - |lambda_y|^2)),   L_i L_i^T = D_i,
+    sigma_y^2 = |A[2,2] r_y|^2 + eps_x |A[2,0:2]|^2 + eps_z |A[2,4:6]|^2,
+
+which is what the fast surrogate linearises.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import at
+import numpy as np
+from at.tracking import diffusion_matrix, internal_lpass
+from at.tracking.atpass import atpass
+from scipy.linalg import solve_sylvester
+
+#: Reduced Compton wavelength-based constant C_q [m] of the quantum-excitation formulas.
+CQ = 3.8319e-13
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """Equilibrium quantities at the start of the ring (the VBSM source point)."""
+
+    orbit: np.ndarray  #: (6,) closed orbit at the start
+    m66: np.ndarray  #: one-turn matrix
+    r66: np.ndarray  #: equilibrium beam matrix
+    mode_emittances: np.ndarray  #: (3,) normal-mode emittances [m rad], without the quantum floor
+    transfers: np.ndarray  #: (n, 6, 6) T_i, from each radiating element's exit to the end
+    diffusion: np.ndarray  #: (n, 6, 6) D_i
+
+
+def radiating_elements(ring: at.Lattice) -> np.ndarray:
+    """Indices of the elements whose pass method radiates."""
+    return np.array([i for i, e in enumerate(ring) if e.PassMethod.endswith("RadPass")], dtype=int)
+
+
+class OrbitSolver:
+    """Newton search of the 6D closed orbit that also yields the transfer matrices.
+
+    Each iteration tracks the reference particle and six offset ones once
+    around the ring, recording them at every element, so that the converged
+    iteration gives the orbit everywhere and, by forward differences, the
+    transfer matrix from the start to every element: one tracking call per
+    iteration instead of separate orbit, orbit-along and matrix searches.
+    The fixed-point condition is pyAT's (``find_orbit6``).
+    """
+
+    XY_STEP, DP_STEP = 3e-8, 3e-6
+
+    def __init__(self, ring: at.Lattice, tolerance: float = 1e-12, max_iterations: int = 20):
+        self.ring = ring
+        self.tolerance, self.max_iterations = tolerance, max_iterations
+        length = ring.circumference
+        f_rf = ring.get_rf_frequency()
+        harmonic = round(f_rf * length / ring.beta / at.clight)
+        self._theta = np.zeros(6)
+        self._theta[5] = ring.beta * at.clight * harmonic / f_rf - length
+        self._steps = np.array([self.XY_STEP] * 4 + [self.DP_STEP] * 2)
+        self._refs = np.arange(len(ring) + 1, dtype=np.uint32)
+
+    def solve(self, guess: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return (orbit0, orbits (n+1, 6) at every element entrance, matrices (n+1, 6, 6))."""
+        ring = self.ring
+        if guess is None:
+            guess, _ = at.find_orbit6(ring)
+        x0 = np.array(guess, dtype=float)
+        # Parsing the lattice costs three times the tracking itself; later
+        # iterations track the unchanged lattice, so they reuse the parse.
+        reuse = False
+        for _ in range(self.max_iterations):
+            delta = np.diag(self._steps)
+            parts = np.asfortranarray(np.column_stack([x0, x0[:, None] + delta, x0[:, None] - delta]))
+            out = atpass(ring, parts, 1, refpts=self._refs, energy=ring.energy, particle=ring.particle, reuse=reuse)
+            reuse = True
+            out = out[:, :, :, 0]
+            if not np.all(np.isfinite(out[:, :, -1])):
+                raise at.AtError("no closed orbit: the beam is lost with these settings")
+            end = out[:, :, -1]
+            m66 = (end[:, 1:7] - end[:, 7:]) / (2 * self._steps)
+            step = np.linalg.solve(m66 - np.eye(6), end[:, 0] - x0 - self._theta)
+            if np.linalg.norm(step) < self.tolerance:
+                orbits = out[:, 0, :].T
+                mats = np.transpose(out[:, 1:7, :] - out[:, 7:, :], (2, 0, 1)) / (2 * self._steps)
+                return x0, orbits, mats
+            x0 = x0 - step
+        raise at.AtError(f"closed orbit did not converge in {self.max_iterations} iterations")
+
+
+def closed_orbit(ring: at.Lattice, guess: np.ndarray | None = None) -> np.ndarray:
+    """6D closed orbit at the start, warm-started from ``guess``."""
+    orbit, _ = at.find_orbit6(ring, guess=guess)
+    if not np.all(np.isfinite(orbit)):
+        raise at.AtError("no closed orbit: the ring is unstable with these settings")
+    return orbit
+
+
+def orbit_along(ring: at.Lattice, orbit0: np.ndarray) -> np.ndarray:
+    """(n_elements + 1, 6) closed orbit at each element entrance and at the end."""
+    out = internal_lpass(ring, orbit0.copy(order="K"), refpts=at.All)
+    return np.squeeze(out, axis=(1, 3)).T
+
+
+def equilibrium(ring: at.Lattice, rad: np.ndarray, orbits: np.ndarray, mats: np.ndarray) -> Envelope:
+    """Equilibrium envelope of the radiating ``ring`` from the orbit and matrices of :class:`OrbitSolver`."""
+    energy, particle = ring.energy, ring.particle
+    diff = np.stack([diffusion_matrix(ring[i], orbits[i], energy=energy, particle=particle) for i in rad])
+    mring = mats[-1]
+    transfers = mring @ np.linalg.inv(mats[rad + 1])
+    bcum = np.einsum("nij,njk,nlk->il", transfers, diff, transfers)
+    ainv = np.linalg.inv(mring)
+    r66 = solve_sylvester(ainv, -mring.T, ainv @ bcum)
+    r66 = 0.5 * (r66 + r66.T)
+    emit = at.get_tunes_damp(mring, r66).mode_emittances
+    return Envelope(orbits[0], mring, r66, np.asarray(emit), transfers, diff)
+
+
+def gauge_fixed_amatrix(m66: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normal-mode matrix A of ``m66`` with a fixed phase per mode, and the eigenvalues.
+
+    Each 2x2 column block k is rotated so that A[2k, 2k+1] = 0 and A[2k, 2k] > 0,
+    which removes the arbitrary phase an eigen-solver returns.
+    """
+    a, lam = at.a_matrix(m66)
+    a = a.copy()
+    for k in range(3):
+        c = slice(2 * k, 2 * k + 2)
+        phi = np.arctan2(a[2 * k, 2 * k + 1], a[2 * k, 2 * k])
+        rot = np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]])
+        a[:, c] = a[:, c] @ rot
+        if a[2 * k, 2 * k] < 0:
+            a[:, c] = -a[:, c]
+    return a, lam
+
+
+def _sqrt_psd(d: np.ndarray) -> np.ndarray:
+    """Symmetric square roots of a stack of positive semi-definite matrices."""
+    w, v = np.linalg.eigh(d)
+    return np.einsum("nij,nj,nkj->nik", v, np.sqrt(np.clip(w, 0.0, None)), v)
+
+
+def residuals(env: Envelope) -> tuple[np.ndarray, np.ndarray]:
+    """Residual vectors (r_y, s) with eps_y ~ |r_y|^2 and sigma_y^2 ~ |s|^2 at the start."""
+    a, lam = gauge_fixed_amatrix(env.m66)
+    x = np.linalg.inv(a) @ env.transfers @ _sqrt_psd(env.diffusion)
+    r_y = (x[:, 2:4, :] / np.sqrt(2.0 * (1.0 - abs(lam[1]) ** 2))).ravel()
+    ex, _, ez = np.clip(env.mode_emittances, 0.0, None)
+    s = np.concatenate([a[2, 2] * r_y, np.sqrt(ex) * a[2, 0:2], np.sqrt(ez) * a[2, 4:6]])
+    return r_y, s
+
+
+def quantum_floor(ring4: at.Lattice) -> tuple[float, float]:
+    """Vertical emittance floor from the photon opening angle, and beta_y at the start.
+
+    eps_y,min = 13/55 * C_q / J_y * <beta_y |G|^3> / <G^2>, with J_y = 1 and G = 1/rho,
+    integrated over the dipoles of the 4D lattice ``ring4``.
+    """
+    bends = np.array([i for i, e in enumerate(ring4) if isinstance(e, at.Dipole)])
+    _, _, ld = at.get_optics(ring4, refpts=np.concatenate([[0], bends]))
+    _, _, ldx = at.get_optics(ring4, refpts=bends + 1)
+    beta_y = 0.5 * (ld.beta[1:, 1] + ldx.beta[:, 1])
+    length = np.array([ring4[i].Length for i in bends])
+    g = np.array([ring4[i].BendingAngle for i in bends]) / length
+    floor = 13.0 / 55.0 * CQ * np.sum(beta_y * np.abs(g) ** 3 * length) / np.sum(g**2 * length)
+    return float(floor), float(ld.beta[0, 1])

@@ -1,0 +1,215 @@
+"""The simulated misaligned ring: errors, machine state, and its physics.
+
+:class:`SimulatedRing` owns a radiating pyAT lattice with the errors of one
+seed and the corrections of one machine state, and answers for any setting
+of the 81 tuning correctors (57 vertical kickers [rad], then 24 skew
+quadrupoles, integrated strength [1/m]): the closed orbit, BPM readings, the
+normal-mode vertical emittance and the projected vertical beam size at the
+VBSM.  It knows nothing of EPICS.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import at
+import numpy as np
+
+from .config import check_keys, load_config
+from .envelope import Envelope, OrbitSolver, equilibrium, orbit_along, quantum_floor, radiating_elements
+from .errors import BPMErrors, MachineErrors, apply_errors, error_parameters, perfect_bpms
+from .lattice import RingLayout, build_design_lattice, lattice_parameters
+from .orbit_correction import correct_orbit, orbit_parameters, pseudo_inverse, response_matrices
+
+STATES = ("ideal", "uncorrected", "corrected")
+
+_RING_SECTIONS: dict[str, Any] = {
+    "lattice": {},
+    "errors": {},
+    "orbit_correction": {},
+    "coupling_correction": {},
+    "surrogate": {},
+}
+
+
+@functools.lru_cache(maxsize=4)
+def _design(lattice_json: str) -> tuple[at.Lattice, tuple[np.ndarray, np.ndarray], tuple[float, float]]:
+    """Design lattice (4D), its orbit response matrices and quantum floor, cached per process."""
+    ring4 = build_design_lattice(json.loads(lattice_json))
+    lay = RingLayout.of(ring4)
+    bpm_all = np.concatenate([lay.bpms, lay.undulator_bpms])
+    rmat = response_matrices(ring4, bpm_all, lay.hcors, lay.vkicks)
+    return ring4, rmat, quantum_floor(ring4)
+
+
+class SimulatedRing:
+    """A CESR-like ring with the magnet and BPM errors of ``seed`` in ``state``.
+
+    Args:
+        seed: error seed; the same seed gives the same ring on any machine.
+        state: ``"uncorrected"`` (errors plus SVD orbit correction),
+            ``"corrected"`` (then the Levenberg-Marquardt dispersion and
+            coupling correction) or ``"ideal"`` (no errors).
+        config: path, mapping or ``None`` (packaged ``config/cesr.yaml``);
+            only its ``ring`` section is used.
+    """
+
+    def __init__(self, seed: int, state: str = "uncorrected", config: str | Path | Mapping[str, Any] | None = None):
+        if state not in STATES:
+            raise ValueError(f"unknown state {state!r}; expected one of {list(STATES)}")
+        if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        cfg = check_keys(load_config(config)["ring"], _RING_SECTIONS, "ring")
+        self.seed, self.state = int(seed), state
+        self._params = {
+            "lattice": lattice_parameters(cfg["lattice"]),
+            "errors": error_parameters(cfg["errors"]),
+            "orbit_correction": orbit_parameters(cfg["orbit_correction"]),
+            "coupling_correction": cfg["coupling_correction"] or {},
+            "surrogate": cfg["surrogate"] or {},
+        }
+        design4, (rx, ry), (self.quantum_floor, self._beta_y_vbsm) = _design(
+            json.dumps(self._params["lattice"], sort_keys=True)
+        )
+        self.design = design4
+        self.layout = RingLayout.of(design4)
+        lay = self.layout
+        self.kicker_indices, self.skew_indices = lay.vkicks, lay.skews
+        self.kicker_names = [design4[i].FamName for i in lay.vkicks]
+        self.skew_names = [design4[i].FamName for i in lay.skews]
+        self.corrector_names = self.kicker_names + self.skew_names
+        self.bpm_names = [design4[i].FamName for i in lay.bpms]
+        self.undulator_bpm_names = [design4[i].FamName for i in lay.undulator_bpms]
+        self.lattice = design4.enable_6d(copy=True)
+        self._rad = radiating_elements(self.lattice)
+        self._solver = OrbitSolver(self.lattice)
+        self._orbit0: np.ndarray | None = None
+        self._env: Envelope | None = None
+        self._orbits: np.ndarray | None = None
+        resolution = float(self._params["errors"]["bpm_resolution_m"])
+        if state == "ideal":
+            self.errors = MachineErrors(perfect_bpms(len(lay.bpms), resolution), perfect_bpms(3, resolution))
+            return
+        noise = np.random.default_rng(np.random.SeedSequence([self.seed, 7]))
+        rx_inv = pseudo_inverse(rx, self._params["orbit_correction"]["svd_cut"])
+        ry_inv = pseudo_inverse(ry, self._params["orbit_correction"]["svd_cut"])
+        for scale in self._params["orbit_correction"]["error_ramp"]:
+            self.errors = apply_errors(self.lattice, design4, lay, self.seed, self._params["errors"], scale)
+            self._orbit0 = correct_orbit(
+                self.lattice, lambda o: self._read_all_xy(o, noise), lay.hcors, lay.vkicks, rx_inv, ry_inv,
+                self._params["orbit_correction"]["iterations"], self._orbit0,
+            )
+        if state == "corrected":
+            from .coupling_correction import correct_coupling_and_dispersion
+
+            correct_coupling_and_dispersion(self, noise, self._params["coupling_correction"])
+
+    # -- corrector access ---------------------------------------------------
+    def correctors(self) -> np.ndarray:
+        """Current values of the 81 correctors: kicks [rad], then skew strengths [1/m]."""
+        kicks = [self.lattice[i].KickAngle[1] for i in self.kicker_indices]
+        skews = [self.lattice[i].PolynomA[1] for i in self.skew_indices]
+        return np.array(kicks + skews, dtype=float)
+
+    def set_correctors(self, values: Any) -> None:
+        """Set all 81 correctors (absolute values, kicks [rad] then skew strengths [1/m])."""
+        v = check_corrector_values(values, len(self.corrector_names))
+        nk = len(self.kicker_indices)
+        for i, k in zip(self.kicker_indices, v[:nk]):
+            self.lattice[i].KickAngle[1] = k
+        for i, k in zip(self.skew_indices, v[nk:]):
+            self.lattice[i].PolynomA[1] = k
+        self._env = None
+
+    # -- physics ------------------------------------------------------------
+    def _evaluate(self) -> Envelope:
+        if self._env is None:
+            orbit0, orbits, mats = self._solver.solve(self._orbit0)
+            self._env = equilibrium(self.lattice, self._rad, orbits, mats)
+            self._orbit0, self._orbits = orbit0, orbits
+        return self._env
+
+    def envelope(self) -> Envelope:
+        """The equilibrium envelope at the VBSM for the current correctors."""
+        return self._evaluate()
+
+    def closed_orbit(self) -> np.ndarray:
+        """(n_elements + 1, 6) closed orbit at every element entrance [m, rad, 1, m]."""
+        self._evaluate()
+        assert self._orbits is not None
+        return self._orbits
+
+    def vertical_emittance(self) -> float:
+        """Normal-mode vertical emittance plus the quantum floor [m rad]."""
+        return float(self._evaluate().mode_emittances[1] + self.quantum_floor)
+
+    def horizontal_emittance(self) -> float:
+        """Normal-mode horizontal emittance [m rad]."""
+        return float(self._evaluate().mode_emittances[0])
+
+    def beam_size(self) -> float:
+        """Projected vertical rms beam size at the VBSM source point [m].
+
+        It includes the vertical mode, the tilt (horizontal mode seen
+        vertically) and the vertical dispersion times the energy spread, all
+        from the equilibrium beam matrix, plus the quantum floor times beta_y.
+        """
+        r66 = self._evaluate().r66
+        return float(np.sqrt(max(r66[2, 2], 0.0) + self.quantum_floor * self._beta_y_vbsm))
+
+    def _read_all_xy(self, orbit0: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+        orbits = orbit_along(self.lattice, orbit0)
+        xy = orbits[np.concatenate([self.layout.bpms, self.layout.undulator_bpms])][:, [0, 2]]
+        both = BPMErrors(
+            np.vstack([self.errors.bpms.offset, self.errors.undulator_bpms.offset]),
+            np.vstack([self.errors.bpms.gain, self.errors.undulator_bpms.gain]),
+            np.concatenate([self.errors.bpms.roll, self.errors.undulator_bpms.roll]),
+            self.errors.bpms.resolution,
+        )
+        return both.read(xy, rng)
+
+    def bpm_readings(self, rng: np.random.Generator | None = None, plane: str = "y") -> np.ndarray:
+        """Readings of the ring BPMs [m] (noise drawn from ``rng`` if given)."""
+        xy = self.closed_orbit()[self.layout.bpms][:, [0, 2]]
+        return self.errors.bpms.read(xy, rng)[:, _plane(plane)]
+
+    def undulator_bpm_readings(self, rng: np.random.Generator | None = None, plane: str = "y") -> np.ndarray:
+        """Readings of the 3 BPMs around the undulator [m]."""
+        xy = self.closed_orbit()[self.layout.undulator_bpms][:, [0, 2]]
+        return self.errors.undulator_bpms.read(xy, rng)[:, _plane(plane)]
+
+    def surrogate(self, **kwargs: Any) -> Any:
+        """A fast linear-response model linearised at the current correctors."""
+        from .surrogate import LinearSurrogate
+
+        options = {**self._params["surrogate"], **kwargs}
+        return LinearSurrogate(self, **options)
+
+    def copy(self) -> SimulatedRing:
+        """An independent copy (same errors, state and current correctors)."""
+        return copy.deepcopy(self)
+
+
+def _plane(plane: str) -> int:
+    if plane not in ("x", "y"):
+        raise ValueError(f"plane must be 'x' or 'y', got {plane!r}")
+    return 0 if plane == "x" else 1
+
+
+def check_corrector_values(values: Any, n: int) -> np.ndarray:
+    """Return ``values`` as a float array of length ``n``, or raise a clear ValueError."""
+    try:
+        v = np.asarray(values, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"corrector values must be numbers: {exc}") from exc
+    if v.shape != (n,):
+        raise ValueError(f"expected {n} corrector values (57 kicks then 24 skew quads), got shape {v.shape}")
+    bad = np.flatnonzero(~np.isfinite(v))
+    if bad.size:
+        raise ValueError(f"corrector values must be finite; non-finite at index {bad.tolist()}")
+    return v
