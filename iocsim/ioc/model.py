@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import ctypes
 import io
 import logging
 import multiprocessing
+import signal
 import time
 from collections.abc import Awaitable, Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -29,6 +31,8 @@ log = logging.getLogger(__name__)
 #: A recomputation starts only after requests have paused this long [s], so a
 #: burst of setpoint writes is acknowledged before the physics runs.
 QUIET_TIME = 0.01
+#: prctl option: signal to receive when the parent dies (linux/prctl.h).
+PR_SET_PDEATHSIG = 1
 
 
 @dataclass(frozen=True)
@@ -61,8 +65,19 @@ _ring: Any = None
 _bpm_rng: np.random.Generator | None = None
 
 
+def _die_with_parent() -> None:
+    """Ask Linux to SIGKILL this process when the IOC that spawned it dies."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+
+
 def _build(seed: int, state: str, config: Any) -> None:
     global _ring, _bpm_rng
+    # Shutdown is the IOC's job: a Ctrl-C or a SIGTERM to the process group
+    # must not kill the worker under the server.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    _die_with_parent()
     from iocsim.ring import SimulatedRing
 
     with contextlib.redirect_stdout(io.StringIO()):
@@ -104,7 +119,7 @@ class ModelWorker:
             self.layout: RingLayout = self._executor.submit(_layout).result()
             beam_size, emittance = self._executor.submit(_evaluate, self.layout.correctors).result()
         except BaseException:
-            self.close()
+            self.close(kill=True)
             raise
         self._count = 1
         self.snapshot = Snapshot(beam_size, emittance, self._count)
@@ -164,6 +179,10 @@ class ModelWorker:
         """Noisy ring and undulator BPM readings [m]."""
         return await asyncio.get_running_loop().run_in_executor(self._executor, _orbit)
 
-    def close(self) -> None:
-        """Stop the worker process."""
-        self._executor.shutdown(wait=True, cancel_futures=True)
+    def close(self, kill: bool = False) -> None:
+        """Stop the worker process; ``kill`` does not wait for a running evaluation."""
+        if kill:
+            # The executor has no public way to stop a busy worker (before Python 3.14).
+            for process in list(getattr(self._executor, "_processes", {}).values()):
+                process.kill()
+        self._executor.shutdown(wait=not kill, cancel_futures=True)

@@ -1,0 +1,269 @@
+"""Integration tests: pyepics against the real ``iocsim`` soft IOC over loopback."""
+
+from __future__ import annotations
+
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import time
+
+import epics
+import numpy as np
+import pytest
+from epics import dbr
+from scipy import stats
+
+from iocsim.vbsm import VBSMNoise
+from tests.fixtures.ioc import free_port, ioc_env, iocsim_command, put_status, start_ioc, stop_ioc_process
+
+pytestmark = pytest.mark.timeout(300)
+
+
+def get(name: str, **kwargs):
+    value = epics.caget(name, use_monitor=False, timeout=5.0, **kwargs)
+    assert value is not None, f"no answer from {name}"
+    return value
+
+
+def put(name: str, value) -> None:
+    assert epics.caput(name, value, wait=True, timeout=10.0) == 1, f"put to {name} failed"
+
+
+def wait_until(predicate, timeout: float = 5.0, period: float = 0.02):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        result = predicate()
+        if result:
+            return result
+        time.sleep(period)
+    raise AssertionError(f"condition not met within {timeout} s")
+
+
+def model_update(ioc, after: int) -> int:
+    """Wait until the IOC's model has recomputed past count ``after``."""
+    return wait_until(lambda: (n := get(ioc.sim("UPDATES"))) > after and n)
+
+
+def true_size(ioc) -> float:
+    return get(ioc.sim("SIGY_TRUE"))
+
+
+@pytest.fixture(scope="module")
+def initial(ioc):
+    """Setpoints of every magnet when the module started."""
+    return [get(sp) for sp, _ in ioc.magnet_pvs]
+
+
+@pytest.fixture(autouse=True)
+def restore(ioc, initial):
+    """Leave the shared IOC as found: no faults, settle 0, 10 Hz, initial magnets."""
+    yield
+    put(ioc.sim("CLEAR_FAULTS"), "CLEAR")
+    put(ioc.sim("SETTLE_TIME"), 0.0)
+    put(ioc.sim("VBSM_RATE"), 10.0)
+    for (sp, _), value in zip(ioc.magnet_pvs, initial):
+        if get(sp) != value:
+            put(sp, value)
+
+
+def test_the_ioc_answering_is_the_one_started(ioc):
+    assert get(ioc.sim("TOKEN")) == ioc.token
+    assert get(ioc.sim("SEED")) == 1
+    assert get(ioc.sim("STATE")) == "uncorrected"
+    beat = get(ioc.sim("HEARTBEAT"))
+    wait_until(lambda: get(ioc.sim("HEARTBEAT")) > beat, timeout=3.0)
+    assert "pvs=" in ioc.ready_line and str(ioc.port) in ioc.ready_line
+
+
+def test_every_magnet_reads_and_writes_with_units_and_limits(ioc, initial):
+    for (sp, rb), start in zip(ioc.magnet_pvs, initial):
+        control = epics.PV(sp, form="ctrl")
+        control.get(use_monitor=False)
+        assert control.units in ("urad", "1/m")
+        assert control.upper_ctrl_limit > control.lower_ctrl_limit
+        target = start + 0.01 * (control.upper_ctrl_limit - control.lower_ctrl_limit) / 100
+        assert put_status(sp, target) == dbr.ECA_NORMAL
+        assert get(sp) == pytest.approx(target)
+        assert get(rb) == pytest.approx(target)
+    assert get(ioc.magnet_pvs[0][1]) != pytest.approx(initial[0])
+
+
+def test_out_of_limit_and_bad_writes_are_rejected_visibly(ioc, initial):
+    sp, rb = ioc.magnet_pvs[4]
+    high = ioc.settings.kickers.drvh
+    assert put_status(sp, high * 1.5) != dbr.ECA_NORMAL
+    assert put_status(sp, float("nan")) != dbr.ECA_NORMAL
+    assert get(sp) == pytest.approx(initial[4]) and get(rb) == pytest.approx(initial[4])
+    message = get(ioc.sim("MESSAGE"), as_string=True)
+    assert sp in message and "rejected" in message
+    assert put_status(sp, high) == dbr.ECA_NORMAL  # the limit itself is allowed
+    readback = epics.PV(rb)
+    assert readback.wait_for_connection(5.0) and not readback.write_access
+    assert put_status(rb, 1.0) != dbr.ECA_NORMAL
+    assert put_status(ioc.sim("STUCK_MAGNET"), "NOSUCHMAGNET") != dbr.ECA_NORMAL
+    assert "NOSUCHMAGNET" in get(ioc.sim("MESSAGE"), as_string=True)
+
+
+def test_readbacks_ramp_and_put_completion_waits_for_settling(ioc, initial):
+    settle = 0.6
+    put(ioc.sim("SETTLE_TIME"), settle)
+    sp, rb = ioc.magnet_pvs[10]
+    target = initial[10] + 50.0
+    t0 = time.monotonic()
+    assert put_status(sp, target, timeout=10.0) == dbr.ECA_NORMAL
+    elapsed = time.monotonic() - t0
+    assert settle <= elapsed < settle + 0.4
+    assert get(rb) == pytest.approx(target)
+    # Without waiting: the readback is part-way while the ramp runs.
+    epics.caput(sp, initial[10], wait=False)
+    time.sleep(settle / 2)
+    middle = get(rb)
+    assert initial[10] < middle < target
+    wait_until(lambda: get(rb) == pytest.approx(initial[10]), timeout=2.0)
+
+
+def test_put_with_callback_round_trips_in_a_few_ms(ioc, initial):
+    pv = epics.PV(ioc.magnet_pvs[0][0])
+    pv.wait_for_connection(5.0)
+    times = []
+    for i in range(30):
+        t0 = time.perf_counter()
+        pv.put(initial[0] + (i % 2), wait=True)
+        times.append(time.perf_counter() - t0)
+    # Without TCP_NODELAY on the server this is 40-50 ms.
+    assert statistics.median(times) < 0.010
+
+
+def test_beam_size_noise_statistics_and_timestamps(ioc):
+    put(ioc.sim("VBSM_RATE"), 50.0)
+    size = true_size(ioc) * 1e-6
+    readings: list[tuple[float, float]] = []
+    pv = epics.PV(ioc.settings.pv["vbsm"], form="time",
+                  callback=lambda value, timestamp, **kw: readings.append((value, timestamp)))
+    wait_until(lambda: len(readings) >= 301, timeout=30.0)
+    pv.clear_callbacks()
+    pv.disconnect()
+    values = np.array([v for v, _ in readings[1:301]]) * 1e-6
+    stamps = np.array([t for _, t in readings[1:301]])
+    assert np.all(np.diff(stamps) > 0)
+    assert np.median(np.diff(stamps)) == pytest.approx(1 / 50.0, rel=0.3)
+    model = VBSMNoise(ioc.settings.vbsm_noise)
+    assert values.mean() == pytest.approx(model.mean(size), abs=4 * model.std(size) / np.sqrt(300))
+    assert values.std() == pytest.approx(model.std(size), rel=0.25)
+    reference = model.sample(np.random.default_rng(0), size, 20_000)
+    assert stats.ks_2samp(values, reference).pvalue > 1e-3
+
+
+def test_beam_loss_zeroes_current_and_invalidates_monitors(ioc):
+    current, vbsm = ioc.settings.pv["current"], ioc.settings.pv["vbsm"]
+    bpm = ioc.settings.undulator_bpm_name(1)
+    assert get(current) > 100.0
+    put(ioc.sim("BEAM_LOSS"), "ON")
+    wait_until(lambda: get(current) == 0.0, timeout=2.0)
+    for name in (vbsm, bpm):
+        pv = epics.PV(name, form="time")
+        wait_until(lambda: np.isnan(pv.get(use_monitor=False)) and pv.severity == 3, timeout=2.0)  # INVALID
+    put(ioc.sim("BEAM_LOSS"), "OFF")
+    wait_until(lambda: get(current) > 100.0 and np.isfinite(get(vbsm)), timeout=3.0)
+
+
+def test_stale_and_nan_beam_size_faults(ioc):
+    vbsm = epics.PV(ioc.settings.pv["vbsm"], form="time")
+    vbsm.wait_for_connection(5.0)
+    put(ioc.sim("VBSM_STALE"), "ON")
+    time.sleep(0.2)
+    vbsm.get(use_monitor=False)
+    frozen = vbsm.timestamp
+    time.sleep(0.5)
+    vbsm.get(use_monitor=False)
+    assert vbsm.timestamp == frozen
+    put(ioc.sim("VBSM_STALE"), "OFF")
+    wait_until(lambda: vbsm.get(use_monitor=False) is not None and vbsm.timestamp > frozen, timeout=2.0)
+    put(ioc.sim("VBSM_NAN"), "ON")
+    wait_until(lambda: np.isnan(vbsm.get(use_monitor=False)), timeout=2.0)
+    assert vbsm.severity == 0  # a silent bad value, not an alarm
+    put(ioc.sim("VBSM_NAN"), "OFF")
+    wait_until(lambda: np.isfinite(vbsm.get(use_monitor=False)), timeout=2.0)
+
+
+def test_stuck_magnet_ignores_its_setpoint_until_cleared(ioc, initial):
+    sp, rb = ioc.magnet_pvs[2]
+    put(ioc.sim("STUCK_MAGNET"), "VKICK03")
+    target = initial[2] + 20.0
+    assert put_status(sp, target) == dbr.ECA_NORMAL
+    assert get(sp) == pytest.approx(target)
+    assert get(rb) == pytest.approx(initial[2])
+    put(ioc.sim("CLEAR_FAULTS"), "CLEAR")
+    wait_until(lambda: get(rb) == pytest.approx(target), timeout=2.0)
+    assert get(ioc.sim("STUCK_MAGNET")) == ""
+
+
+def test_drift_changes_the_beam_but_not_the_readbacks(ioc, initial):
+    count = get(ioc.sim("UPDATES"))
+    before = true_size(ioc)
+    put(ioc.sim("DRIFT_RATE"), 20.0)  # urad/s rms over the kickers
+    time.sleep(1.5)
+    model_update(ioc, count)
+    drifted = true_size(ioc)
+    assert abs(drifted - before) > 1e-3 * before
+    assert [get(rb) for _, rb in ioc.magnet_pvs[:5]] == pytest.approx(initial[:5])
+    put(ioc.sim("CLEAR_FAULTS"), "CLEAR")  # a recomputation already running may land first
+    wait_until(lambda: true_size(ioc) == pytest.approx(before, rel=1e-6), timeout=5.0)
+
+
+def test_a_second_ioc_on_a_served_port_refuses_to_start(ioc):
+    result = subprocess.run(iocsim_command("--settle-time", "0"), env=ioc_env(ioc.port), capture_output=True,
+                            text=True, timeout=60)
+    assert result.returncode == 3
+    assert str(ioc.port) in result.stderr
+    assert get(ioc.sim("TOKEN")) == ioc.token
+
+
+def test_bad_arguments_exit_with_a_clear_error():
+    result = subprocess.run(iocsim_command("--settle-time", "-1"), env=ioc_env(free_port()),
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "--settle-time" in result.stderr
+
+
+def test_the_ioc_exits_when_its_parent_dies():
+    launcher = ("import subprocess, sys, os, time; "
+                f"p = subprocess.Popen({iocsim_command()!r} + ['--parent-pid', str(os.getpid())]); "
+                "print(p.pid, flush=True); time.sleep(600)")
+    parent = subprocess.Popen([sys.executable, "-c", launcher], env=ioc_env(free_port()), stdout=subprocess.PIPE,
+                              text=True, start_new_session=True)
+    child = int(parent.stdout.readline())
+    try:
+        time.sleep(0.5)
+        parent.kill()
+        parent.wait()
+
+        def gone() -> bool:
+            try:
+                os.kill(child, 0)
+            except ProcessLookupError:
+                return True
+            with open(f"/proc/{child}/stat") as stat:
+                return stat.read().split()[2] == "Z"
+
+        wait_until(gone, timeout=10.0, period=0.1)
+    finally:
+        parent.stdout.close()
+        try:
+            os.killpg(parent.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+@pytest.mark.slow
+def test_the_same_seed_gives_the_same_machine(ioc, spare_ioc):
+    twin = spare_ioc(seed=1)
+    assert get(twin.sim("TOKEN")) == twin.token
+    assert get(twin.sim("SIGY_TRUE")) == pytest.approx(true_size(ioc), rel=1e-6)
+    assert get(twin.sim("EMITTANCE")) == pytest.approx(get(ioc.sim("EMITTANCE")), rel=1e-5)
+    assert [get(rb) for _, rb in twin.magnet_pvs] == pytest.approx([get(rb) for _, rb in ioc.magnet_pvs])
+    other = spare_ioc(seed=2)
+    assert get(other.sim("SIGY_TRUE")) != pytest.approx(true_size(ioc), rel=1e-3)
+    assert stop_ioc_process(other.process) == 0
+    assert "iocsim stopped" in other.process.final_output
