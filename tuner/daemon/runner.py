@@ -128,7 +128,7 @@ class Runner:
         if unfinished:
             self.recovered = unfinished[-1]
             n = len(self.recovered.evaluations)
-            text = (f"unfinished run {self.recovered.run_id} found ({n} evaluations, archive "
+            text = (f"ready; unfinished run {self.recovered.run_id} found ({n} evaluations, archive "
                     f"{self.recovered.path}); write RESTORE to put back its initial settings")
             self.publish(RUNID=self.recovered.run_id[:39], ARCHIVE=str(self.recovered.path))
         else:
