@@ -28,7 +28,7 @@ knobs:
   # fd_step is the finite-difference step of the full-Hessian check.
   families:
     kicker: {prefix: VKICK, unit: rad, scale: 1.0e-5, fd_step: 2.0e-5}
-    skew: {prefix: SKQ, unit: 1/m, scale: 1.0e-4, fd_step: 2.0e-4}
+    skew: {prefix: SKQ, unit: 1/m, scale: 3.0e-5, fd_step: 2.0e-4}
   # k15 raises the model emittance by emittance_increase [m rad]; scan step = step_fraction * k15.
   step_rule: {emittance_increase: 15.0e-12, step_fraction: 0.2857142857142857}
 algorithms:

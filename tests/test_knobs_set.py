@@ -26,7 +26,7 @@ def hessian():
     rng = np.random.default_rng(7)
     jac = rng.normal(size=(60, 81)) * np.logspace(0, -4, 60)[:, None]
     jac[:, :57] *= 1e-1 / 1e-5  # residual per rad: order 1e-1 per scaled unit
-    jac[:, 57:] *= 1e-1 / 1e-4
+    jac[:, 57:] *= 1e-1 / 3e-5
     return 2.0 * jac.T @ jac * 1e-12
 
 
@@ -63,7 +63,7 @@ def test_sign_convention_largest_scaled_component_positive(knobs, hessian, setti
 
 def test_scaling_maps_vectors_back_to_physical_units(knobs, settings):
     np.testing.assert_array_equal(knobs.scales[:57], 1e-5)
-    np.testing.assert_array_equal(knobs.scales[57:], 1e-4)
+    np.testing.assert_array_equal(knobs.scales[57:], 3e-5)
     assert knobs.corrector_units[:57] == ("rad",) * 57 and knobs.corrector_units[57:] == ("1/m",) * 24
     np.testing.assert_allclose(knobs.vectors, knobs.scaled_vectors() * knobs.scales[:, None])
 
@@ -183,9 +183,13 @@ def test_settings_refuse_bad_keys_and_values():
         custom.scales(["HKICK1"])
 
 
-def test_count_crests_counts_positive_lobes():
+def test_count_crests_counts_positive_lobes_around_the_ring():
     phase = np.sort(np.random.default_rng(2).uniform(0, 2 * np.pi * 8.79, 57))
-    assert count_crests(phase, np.cos(phase + 0.3)) in (8, 9)
-    assert count_crests(phase[::-1], np.cos(phase[::-1] + 0.3)) == count_crests(phase, np.cos(phase + 0.3))
+    wave = np.cos(phase * 9 / 8.79 + 0.3)  # a closed betatron-like wave with 9 periods around the ring
+    assert count_crests(phase, wave) == 9
+    assert count_crests(phase[::-1], wave[::-1]) == 9  # input order does not matter
+    assert count_crests(phase, wave * (2 + np.sin(phase))) == 9  # positive weights do not matter
     assert count_crests(np.arange(4.0), np.array([1.0, -1.0, 1.0, -1.0])) == 2
+    assert count_crests(np.arange(5.0), np.array([1.0, -1.0, 1.0, -1.0, 1.0])) == 2  # ends join
     assert count_crests(np.arange(3.0), -np.ones(3)) == 0
+    assert count_crests(np.arange(3.0), np.ones(3)) == 1

@@ -52,7 +52,7 @@ def eigen_knobs(hessian: np.ndarray, corrector_names: Sequence[str], settings: K
 
 
 def build_knobs(model: Any, *, config: Mapping[str, Any] | str | None = None,
-                provenance: Mapping[str, Any] | None = None) -> KnobSet:
+                provenance: Mapping[str, Any] | None = None, surrogate: Any = None) -> KnobSet:
     """Eigen-knobs of the Gauss-Newton emittance Hessian of a ring or its surrogate.
 
     Args:
@@ -60,9 +60,11 @@ def build_knobs(model: Any, *, config: Mapping[str, Any] | str | None = None,
             gives the corrector phases) or a surrogate with ``jacobian``.
         config: configuration source for the ``knobs:`` section.
         provenance: extra facts stored with the set (e.g. model seed and state).
+        surrogate: ``model.surrogate()`` if already built (saves building it again).
     """
     settings = knob_settings(config)
-    surrogate = model.surrogate() if hasattr(model, "surrogate") else model
+    if surrogate is None:
+        surrogate = model.surrogate() if hasattr(model, "surrogate") else model
     names = tuple(surrogate.corrector_names)
     phases = corrector_phases(model.lattice, names) if hasattr(model, "lattice") else None
     facts: dict[str, Any] = {

@@ -42,13 +42,17 @@ def corrector_phases(lattice: Any, corrector_names: Sequence[str]) -> np.ndarray
 
 
 def count_crests(phases: np.ndarray, components: np.ndarray) -> int:
-    """Number of crests of ``components`` read in order of phase: the runs of positive values.
+    """Crests of ``components`` read around the ring in order of phase: the positive runs.
 
-    The count does not depend on positive weights (such as sqrt(beta)) applied
-    to the components, only on their signs along the ring.
+    The ring is closed, so the sequence is read cyclically (a run at the end
+    joins one at the start).  The count depends only on the signs, so positive
+    weights such as sqrt(beta) applied to the components do not change it.
     """
     phases, components = np.asarray(phases, dtype=float), np.asarray(components, dtype=float)
-    if phases.shape != components.shape or phases.ndim != 1:
-        raise ValueError(f"phases and components must be 1-D of equal length, got {phases.shape}, {components.shape}")
+    if phases.shape != components.shape or phases.ndim != 1 or phases.size == 0:
+        raise ValueError(f"phases and components must be 1-D of equal non-zero length, "
+                         f"got {phases.shape}, {components.shape}")
     positive = components[np.argsort(phases, kind="stable")] > 0
-    return int(np.count_nonzero(positive[1:] & ~positive[:-1]) + positive[0])
+    if positive.all():
+        return 1
+    return int(np.count_nonzero(positive & ~np.roll(positive, 1)))

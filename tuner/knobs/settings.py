@@ -21,7 +21,7 @@ DEFAULTS: dict[str, Any] = {
     "count": 8,
     "families": {
         "kicker": {"prefix": "VKICK", "unit": "rad", "scale": 1.0e-5, "fd_step": 2.0e-5},
-        "skew": {"prefix": "SKQ", "unit": "1/m", "scale": 1.0e-4, "fd_step": 2.0e-4},
+        "skew": {"prefix": "SKQ", "unit": "1/m", "scale": 3.0e-5, "fd_step": 2.0e-4},
     },
     "step_rule": {"emittance_increase": 15.0e-12, "step_fraction": 2.0 / 7.0},
 }

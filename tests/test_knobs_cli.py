@@ -1,0 +1,60 @@
+"""``tuner knobs build|show|plot`` through the real CLI entry point."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pytest
+
+from tuner.knobs import KnobSet
+from tuner.knobs.cli import add_parser
+
+
+def main(argv: list[str]) -> int:
+    """Run ``tuner <argv>`` with only the knobs area registered, as tuner.cli does."""
+    parser = argparse.ArgumentParser(prog="tuner")
+    add_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+def test_show_and_plot_a_ring_knob_set(ring_knobs, tmp_path, capsys):
+    path = ring_knobs.save(tmp_path / "k.npz")
+    assert main(["knobs", "show", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "seed 1, state uncorrected" in out
+    rows = [line.split()[0] for line in out.splitlines() if line.strip().startswith("K")]
+    assert rows == [f"K{i}" for i in range(1, 9)]
+    assert main(["knobs", "plot", str(path), "--out", str(tmp_path / "fig")]) == 0
+    for name in ("knobs_spectrum.png", "knobs_knob1_phase.png"):
+        png = (tmp_path / "fig" / name).read_bytes()
+        assert png.startswith(b"\x89PNG") and len(png) > 10_000
+
+
+def test_show_refuses_a_non_knob_file(tmp_path, capsys):
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, x=np.zeros(3))
+    assert main(["knobs", "show", str(bad)]) == 2
+    assert "no 'metadata' entry" in capsys.readouterr().err
+
+
+def test_build_refuses_missing_output_directory(tmp_path, capsys):
+    out = tmp_path / "absent" / "k.npz"
+    assert main(["knobs", "build", "--seed", "1", "--out", str(out)]) == 2
+    assert "does not exist" in capsys.readouterr().err and not out.exists()
+
+
+def test_build_writes_a_loadable_file(ring_knobs, tmp_path, capsys):
+    out = tmp_path / "k.npz"
+    assert main(["knobs", "build", "--seed", "1", "--state", "uncorrected", "--out", str(out)]) == 0
+    assert "wrote" in capsys.readouterr().out
+    ks = KnobSet.load(out, ring_knobs.corrector_names)
+    assert ks.provenance["model_seed"] == 1 and ks.provenance["model_state"] == "uncorrected"
+    assert ks.provenance["build_seconds"] > 0 and ks.kind == "eigen" and ks.count == 81
+    assert np.all(np.diff(ks.spectrum) <= 0) and np.all(np.isfinite(ks.phases))
+
+
+def test_build_rejects_an_unknown_state():
+    with pytest.raises(SystemExit):
+        main(["knobs", "build", "--seed", "1", "--state", "sideways", "--out", "x.npz"])
