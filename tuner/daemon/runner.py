@@ -325,8 +325,12 @@ class Runner:
             readings.append((values / self.vbsm_scale).tolist())
             return values
 
-        m = measure_beam_size(read_n, self.params["n_readings"], self.params["window"] * self.vbsm_scale,
-                              self.params["min_good"], self.settings["measure"]["max_retries"])
+        try:
+            m = measure_beam_size(read_n, self.params["n_readings"], self.params["window"] * self.vbsm_scale,
+                                  self.params["min_good"], self.settings["measure"]["max_retries"])
+        except MachineFault:
+            self.machine.check()  # a beam loss explains a bad VBSM reading better than the reading does
+            raise
         orbit = self.machine.undulator_orbit()
         self.machine.check()
         target = np.asarray(self.params["orbit_target"]) * self.bpm_scale
