@@ -46,3 +46,22 @@ algorithms:
   spea2: {population: 30, archive: null, generations: 30, resample_every: 7, resample_mode: mean,
           p_var_swap: 0.0, p_indiv_mut: 1.0, p_var_mut: 0.1, p_indiv_recomb: 1.0, p_var_recomb: 1.0,
           eta_mut: 20.0, eta_recomb: 15.0}
+daemon:
+  # Control PV prefix and run archive directory ($TUNER_DATA_DIR overrides data_dir).
+  prefix: "TUNER:"
+  data_dir: data/runs
+  # Empty: build knobs at start-up from this misaligned model lattice (not the machine).
+  knob_file: ""
+  model: {seed: 2024, state: corrected, count: 16}
+  # Write access to the control PVs: empty lists allow every host / user.
+  access: {hosts: [], users: []}
+  # Setpoint limits and largest change per write, in PV units (urad, 1/m).
+  limits:
+    kicker: {low: -1000.0, high: 1000.0, max_step: 50.0}
+    skew: {low: -0.05, high: 0.05, max_step: 0.005}
+  # Faults that pause a run: current below min_current [mA], VBSM older than vbsm_max_age [s]
+  # or outside [vbsm_low, vbsm_high] [um]; the fault after max_faults ends the run in FAULT.
+  watch: {min_current: 1.0, vbsm_max_age: 2.0, vbsm_low: 0.1, vbsm_high: 1000.0, max_faults: 3}
+  # Beam-size averaging: n_readings, mean of those within window [um] of the minimum, min_good needed.
+  measure: {settle_time: 0.5, n_readings: 10, window: 4.0, min_good: 5, max_retries: 3}
+  run: {algorithm: RCDS, n_knobs: 8, on_finish: best, on_abort: restore}
