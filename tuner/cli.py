@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:
-            if exc.name != module_name:
+            if not (module_name == exc.name or module_name.startswith(f"{exc.name}.")):
                 raise
             continue
         module.add_parser(sub)
