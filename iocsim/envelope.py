@@ -9,14 +9,14 @@ radiating elements and batched numpy sums of their diffusion matrices:
 where ``D_i`` is element i's diffusion matrix at its exit and ``M_i`` the
 transfer matrix from the start (the VBSM source point) to that exit.
 
-:func:`residuals` writes the vertical mode emittance and the projected vertical
-beam size at the start as squared norms of real vectors that vary smoothly
-(to first order linearly) with the correctors.  In the gauge-fixed normal-mode
+:func:`mode_terms` writes the vertical mode emittance and the projected
+vertical beam size at the start through quantities that vary smoothly (to
+first order linearly) with the correctors.  In the gauge-fixed normal-mode
 basis ``A`` (each 2x2 block rotated so that A[2k, 2k+1] = 0), averaging over
 betatron phase gives
 
-    eps_y = sum_i |(A^-1 T_i L_i)[2:4]|^2 / (2 (1 - |lambda_y|^2)),   L_i L_i^T = D_i,
-    sigma_y^2 = |A[2,2] r_y|^2 + eps_x |A[2,0:2]|^2 + eps_z |A[2,4:6]|^2,
+    eps_y = sum_i tr(a_i D_i a_i^T),  a_i = (A^-1 T_i)[2:4] / sqrt(2 (1 - |lambda_y|^2)),
+    sigma_y^2 = beta_y eps_y + eps_x |A[2,0:2]|^2 + eps_z |A[2,4:6]|^2,
 
 which is what the fast surrogate linearises.
 """
@@ -70,18 +70,25 @@ class OrbitSolver:
         self.tolerance, self.max_iterations = tolerance, max_iterations
         length = ring.circumference
         f_rf = ring.get_rf_frequency()
-        harmonic = round(f_rf * length / ring.beta / at.clight)
+        self._harmonic = round(f_rf * length / ring.beta / at.clight)
         self._theta = np.zeros(6)
-        self._theta[5] = ring.beta * at.clight * harmonic / f_rf - length
+        self._theta[5] = ring.beta * at.clight * self._harmonic / f_rf - length
         self._steps = np.array([self.XY_STEP] * 4 + [self.DP_STEP] * 2)
         self._refs = np.arange(len(ring) + 1, dtype=np.uint32)
 
-    def solve(self, guess: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return (orbit0, orbits (n+1, 6) at every element entrance, matrices (n+1, 6, 6))."""
+    def solve(self, guess: np.ndarray | None, df: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return (orbit0, orbits (n+1, 6) at every element entrance, matrices (n+1, 6, 6)).
+
+        ``df`` [Hz] shifts the RF frequency (for a dispersion measurement).
+        """
         ring = self.ring
         if guess is None:
             guess, _ = at.find_orbit6(ring)
         x0 = np.array(guess, dtype=float)
+        theta = self._theta.copy()
+        if df:
+            f_rf = ring.get_rf_frequency()
+            theta[5] += ring.beta * at.clight * self._harmonic * (1.0 / (f_rf + df) - 1.0 / f_rf)
         # Parsing the lattice costs three times the tracking itself; later
         # iterations track the unchanged lattice, so they reuse the parse.
         reuse = False
@@ -95,7 +102,7 @@ class OrbitSolver:
                 raise at.AtError("no closed orbit: the beam is lost with these settings")
             end = out[:, :, -1]
             m66 = (end[:, 1:7] - end[:, 7:]) / (2 * self._steps)
-            step = np.linalg.solve(m66 - np.eye(6), end[:, 0] - x0 - self._theta)
+            step = np.linalg.solve(m66 - np.eye(6), end[:, 0] - x0 - theta)
             if np.linalg.norm(step) < self.tolerance:
                 orbits = out[:, 0, :].T
                 mats = np.transpose(out[:, 1:7, :] - out[:, 7:, :], (2, 0, 1)) / (2 * self._steps)
@@ -150,20 +157,39 @@ def gauge_fixed_amatrix(m66: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return a, lam
 
 
-def _sqrt_psd(d: np.ndarray) -> np.ndarray:
-    """Symmetric square roots of a stack of positive semi-definite matrices."""
-    w, v = np.linalg.eigh(d)
-    return np.einsum("nij,nj,nkj->nik", v, np.sqrt(np.clip(w, 0.0, None)), v)
+@dataclass(frozen=True)
+class ModeTerms:
+    """The pieces of the vertical emittance and beam size that vary smoothly with the correctors.
+
+    With a_i = (A^-1 T_i)[2:4] / sqrt(2 (1 - |lambda_y|^2)) (the vertical-mode rows,
+    gauge-fixed A) and the diffusion split as D_i = l_i l_i^T + S_i, where
+    l_i = D_i[:, 4] / sqrt(D_i[4, 4]) carries the energy kick,
+
+        eps_y  = sum_i |a_i l_i|^2 + sum_i tr(a_i S_i a_i^T),
+        sigma_y^2 ~ beta_y eps_y + |s|^2,  s = (sqrt(eps_x) A[2, 0:2], sqrt(eps_z) A[2, 4:6]).
+
+    ``r`` = (a_i l_i) flattened is nearly linear in the correctors; ``a`` is
+    kept for the indefinite remainder S_i, which pyAT's fourth-order
+    integrator (negative weights) leaves in the diffusion matrices.
+    """
+
+    r: np.ndarray  #: (2 n,) principal emittance residual
+    a: np.ndarray  #: (n, 2, 6) scaled vertical-mode rows
+    s_rest: np.ndarray  #: (n, 6, 6) the remainder S_i
+    s: np.ndarray  #: (4,) beam-size residual of the other two modes
 
 
-def residuals(env: Envelope) -> tuple[np.ndarray, np.ndarray]:
-    """Residual vectors (r_y, s) with eps_y ~ |r_y|^2 and sigma_y^2 ~ |s|^2 at the start."""
-    a, lam = gauge_fixed_amatrix(env.m66)
-    x = np.linalg.inv(a) @ env.transfers @ _sqrt_psd(env.diffusion)
-    r_y = (x[:, 2:4, :] / np.sqrt(2.0 * (1.0 - abs(lam[1]) ** 2))).ravel()
+def mode_terms(env: Envelope) -> ModeTerms:
+    """Split the envelope at the start into the smooth terms of :class:`ModeTerms`."""
+    amat, lam = gauge_fixed_amatrix(env.m66)
+    a = (np.linalg.inv(amat) @ env.transfers)[:, 2:4, :] / np.sqrt(2.0 * (1.0 - abs(lam[1]) ** 2))
+    d = env.diffusion
+    lvec = d[:, :, 4] / np.sqrt(d[:, 4:5, 4])
+    rest = d - lvec[:, :, None] * lvec[:, None, :]
+    r = np.einsum("nij,nj->ni", a, lvec).ravel()
     ex, _, ez = np.clip(env.mode_emittances, 0.0, None)
-    s = np.concatenate([a[2, 2] * r_y, np.sqrt(ex) * a[2, 0:2], np.sqrt(ez) * a[2, 4:6]])
-    return r_y, s
+    s = np.concatenate([np.sqrt(ex) * amat[2, 0:2], np.sqrt(ez) * amat[2, 4:6]])
+    return ModeTerms(r, a, rest, s)
 
 
 def quantum_floor(ring4: at.Lattice) -> tuple[float, float]:

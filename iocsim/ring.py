@@ -22,6 +22,7 @@ import numpy as np
 
 from .config import check_keys, load_config
 from .envelope import Envelope, OrbitSolver, equilibrium, orbit_along, quantum_floor, radiating_elements
+from .coupling_correction import correct_coupling_and_dispersion, coupling_parameters
 from .errors import BPMErrors, MachineErrors, apply_errors, error_parameters, perfect_bpms
 from .lattice import RingLayout, build_design_lattice, lattice_parameters
 from .orbit_correction import correct_orbit, orbit_parameters, pseudo_inverse, response_matrices
@@ -70,7 +71,7 @@ class SimulatedRing:
             "lattice": lattice_parameters(cfg["lattice"]),
             "errors": error_parameters(cfg["errors"]),
             "orbit_correction": orbit_parameters(cfg["orbit_correction"]),
-            "coupling_correction": cfg["coupling_correction"] or {},
+            "coupling_correction": coupling_parameters(cfg["coupling_correction"]),
             "surrogate": cfg["surrogate"] or {},
         }
         design4, (rx, ry), (self.quantum_floor, self._beta_y_vbsm) = _design(
@@ -85,7 +86,10 @@ class SimulatedRing:
         self.corrector_names = self.kicker_names + self.skew_names
         self.bpm_names = [design4[i].FamName for i in lay.bpms]
         self.undulator_bpm_names = [design4[i].FamName for i in lay.undulator_bpms]
-        self.lattice = design4.enable_6d(copy=True)
+        # A deep copy: enable_6d(copy=True) would share every element whose pass
+        # method it leaves alone (correctors among them) with the cached design.
+        self.lattice = copy.deepcopy(design4)
+        self.lattice.enable_6d()
         self._rad = radiating_elements(self.lattice)
         self._solver = OrbitSolver(self.lattice)
         self._orbit0: np.ndarray | None = None
@@ -105,9 +109,7 @@ class SimulatedRing:
                 self._params["orbit_correction"]["iterations"], self._orbit0,
             )
         if state == "corrected":
-            from .coupling_correction import correct_coupling_and_dispersion
-
-            correct_coupling_and_dispersion(self, noise, self._params["coupling_correction"])
+            correct_coupling_and_dispersion(self, noise, self._params)
 
     # -- corrector access ---------------------------------------------------
     def correctors(self) -> np.ndarray:
@@ -204,12 +206,12 @@ def _plane(plane: str) -> int:
 def check_corrector_values(values: Any, n: int) -> np.ndarray:
     """Return ``values`` as a float array of length ``n``, or raise a clear ValueError."""
     try:
-        v = np.asarray(values, dtype=float)
+        v = np.array(values, dtype=float)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"corrector values must be numbers: {exc}") from exc
     if v.shape != (n,):
         raise ValueError(f"expected {n} corrector values (57 kicks then 24 skew quads), got shape {v.shape}")
-    bad = np.flatnonzero(~np.isfinite(v))
-    if bad.size:
+    if not np.isfinite(v).all():
+        bad = np.flatnonzero(~np.isfinite(v))
         raise ValueError(f"corrector values must be finite; non-finite at index {bad.tolist()}")
     return v

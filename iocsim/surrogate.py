@@ -1,16 +1,23 @@
 """A fast linear-response surrogate of the ring, built from the full model.
 
-The residual vectors of :func:`iocsim.envelope.residuals` are linearised at a
+The smooth terms of :func:`iocsim.envelope.mode_terms` are linearised at a
 reference setting of the correctors by central finite differences (two full
-evaluations per corrector).  With ``r(x) = r0 + J (x - x_ref)``
+evaluations per corrector): the principal residual ``r = r0 + J dx``, the
+vertical-mode rows ``a_i = a_i0 + G_i dx`` (the diffusion remainders S_i held
+at the reference), and the beam-size residual ``s = s0 + K dx``.  That makes
+the vertical emittance an exact quadratic in ``dx``,
 
-    eps_y = kappa_y |r(x)|^2 + floor,         sigma_y^2 = kappa_s |s(x)|^2 + floor * beta_y,
+    eps_y(dx) = e0 + 2 g.dx + dx.H.dx,   H = J^T J + sum_i G_i^T S_i G_i,
 
-where ``kappa`` (close to 1) makes the surrogate exact at the reference point.
-Each residual is compressed by a QR factorisation to 81 rows, so one
-evaluation is two 81x81 matrix-vector products.  BPM readings are linear
-responses.  The model is valid near the reference: beyond the configured
-corrector changes it re-linearises (``relinearise=True``) or refuses.
+written as ``|c + R dx|^2 + rest`` with ``R = Lambda^1/2 V^T`` from the
+eigen-decomposition of H (negative eigenvalues, all tiny, set to zero), so the
+Gauss-Newton Hessian is ``2 R^T R``.  The beam size is
+``sigma_y^2 = beta_y eps_y(dx) + |s0 + K dx|^2``, with ``beta_y`` at the reference
+(the correctors change it by well under 1e-3); small scale factors make both
+exact at the reference point.  One evaluation is a few 81x81 products.
+
+It is valid near the reference: beyond the configured corrector changes it
+re-linearises (``relinearise: true``) or raises :class:`SurrogateRangeError`.
 """
 
 from __future__ import annotations
@@ -20,7 +27,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .config import check_keys
-from .envelope import residuals
+from .envelope import mode_terms
+from .ring import check_corrector_values
 
 if TYPE_CHECKING:
     from .ring import SimulatedRing
@@ -39,27 +47,27 @@ class SurrogateRangeError(ValueError):
     """A corrector setting lies outside the surrogate's validated range."""
 
 
-class _Quadratic:
-    """|c + R dx|^2 + rest, the compressed form of |r0 + J dx|^2 (times kappa)."""
+class SumOfSquares:
+    """``|c + R dx|^2 + rest``: a convex quadratic in sum-of-squares form."""
 
-    def __init__(self, r0: np.ndarray, jac: np.ndarray, kappa: float):
-        q, rmat = np.linalg.qr(jac)
-        c = q.T @ r0
-        self.rest = kappa * max(float(r0 @ r0 - c @ c), 0.0)
-        self.c, self.r = np.sqrt(kappa) * c, np.sqrt(kappa) * rmat
-
-    def __call__(self, dx: np.ndarray) -> float:
-        v = self.c + self.r @ dx
-        return float(v @ v) + self.rest
+    def __init__(self, e0: float, grad_half: np.ndarray, hess_half: np.ndarray):
+        """From ``e0 + 2 g.dx + dx.H.dx`` (``grad_half`` = g, ``hess_half`` = H)."""
+        w, v = np.linalg.eigh(0.5 * (hess_half + hess_half.T))
+        keep = w > max(w.max(), 0.0) * 1e-14
+        w = np.where(keep, w, 0.0)
+        self.r = np.sqrt(w)[:, None] * v.T
+        proj = v.T @ grad_half
+        self.c = np.where(keep, proj / np.where(keep, np.sqrt(w), 1.0), 0.0)
+        self.rest = float(e0 - self.c @ self.c)
 
 
 class LinearSurrogate:
     """Linear-response model of ``ring`` around its current correctors.
 
-    Has the same reading methods as :class:`~iocsim.ring.SimulatedRing`.
-    ``jacobian`` (81 x 81, compressed) and ``residual0`` define the emittance
-    residual, so that ``vertical_emittance = |residual0 + jacobian dx|^2 +
-    emittance_offset`` and the Hessian is ``2 jacobian.T @ jacobian``.
+    Has the reading methods of :class:`~iocsim.ring.SimulatedRing`.  The
+    emittance is ``|residual0 + jacobian @ dx|^2 + emittance_offset`` with
+    ``jacobian`` (81 x 81), so the Gauss-Newton Hessian is
+    ``2 jacobian.T @ jacobian``.
     """
 
     def __init__(self, ring: SimulatedRing, **options: Any):
@@ -71,45 +79,64 @@ class LinearSurrogate:
         self.quantum_floor = ring.quantum_floor
         self._nk = len(ring.kicker_names)
         self._bpm_resolution = ring.errors.bpms.resolution
+        self._limits = np.where(
+            np.arange(len(self.corrector_names)) < self._nk,
+            self.options["max_kick_change_rad"], self.options["max_skew_change_per_m"],
+        )
         self._linearise()
 
-    def _probe(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _probe(self) -> tuple[Any, np.ndarray, np.ndarray]:
         ring = self._ring
-        r_y, s = residuals(ring.envelope())
-        return r_y, s, ring.bpm_readings(), ring.undulator_bpm_readings()
+        return mode_terms(ring.envelope()), ring.bpm_readings(), ring.undulator_bpm_readings()
 
     def _linearise(self) -> None:
-        """Build the Jacobians at the ring's current correctors (2 x 81 full evaluations)."""
+        """Build the model at the ring's current correctors (2 x 81 full evaluations)."""
         ring = self._ring
         x_ref = ring.correctors()
-        r0, s0, b0, u0 = self._probe()
-        steps = np.where(np.arange(len(x_ref)) < self._nk, self.options["kick_step_rad"], self.options["skew_step_per_m"])
-        cols: list[list[np.ndarray]] = [[], [], [], []]
+        env0 = ring.envelope()
+        t0, b0, u0 = self._probe()
+        steps = np.where(np.arange(len(x_ref)) < self._nk, self.options["kick_step_rad"],
+                         self.options["skew_step_per_m"])
+        jr, ga, js, jb, ju = [], [], [], [], []
         try:
             for j, h in enumerate(steps):
-                plus, minus = x_ref.copy(), x_ref.copy()
-                plus[j] += h
-                minus[j] -= h
-                ring.set_correctors(plus)
-                p = self._probe()
-                ring.set_correctors(minus)
-                m = self._probe()
-                for k in range(4):
-                    cols[k].append((p[k] - m[k]) / (2 * h))
+                x = x_ref.copy()
+                x[j] += h
+                ring.set_correctors(x)
+                tp, bp, up = self._probe()
+                x[j] -= 2 * h
+                ring.set_correctors(x)
+                tm, bm, um = self._probe()
+                jr.append((tp.r - tm.r) / (2 * h))
+                ga.append((tp.a - tm.a) / (2 * h))
+                js.append((tp.s - tm.s) / (2 * h))
+                jb.append((bp - bm) / (2 * h))
+                ju.append((up - um) / (2 * h))
         finally:
             ring.set_correctors(x_ref)
-        jr, js, jb, ju = (np.column_stack(c) for c in cols)
-        env = ring.envelope()
-        kappa_y = float(env.mode_emittances[1]) / float(r0 @ r0)
-        kappa_s = float(env.r66[2, 2]) / float(s0 @ s0)
-        self._emit = _Quadratic(r0, jr, kappa_y)
-        self._size2 = _Quadratic(s0, js, kappa_s)
+        jr_, js_ = np.column_stack(jr), np.column_stack(js)
+        g = np.stack(ga)  # (81, n, 2, 6)
+        srest = t0.s_rest
+        rest0 = float(np.einsum("nij,njk,nik->", t0.a, srest, t0.a))
+        grad = jr_.T @ t0.r + np.einsum("jnab,nbc,nac->j", g, srest, t0.a)
+        hess = jr_.T @ jr_ + np.einsum("jnab,nbc,knac->jk", g, srest, g)
+        emit0 = float(env0.mode_emittances[1])
+        scale = emit0 / (float(t0.r @ t0.r) + rest0)
+        self._emit = SumOfSquares(scale * (float(t0.r @ t0.r) + rest0), scale * grad, scale * hess)
         self.jacobian, self.residual0 = self._emit.r, self._emit.c
         self.emittance_offset = self._emit.rest + self.quantum_floor
-        self._size_floor = ring.beam_size() ** 2 - env.r66[2, 2]
-        self._bpm0, self._jbpm, self._und0, self._jund = b0, jb, u0, ju
+        self._beta_y = float(ring._beta_y_vbsm)
+        size2 = float(env0.r66[2, 2])
+        other = size2 - self._beta_y * emit0
+        self._s_scale = other / float(t0.s @ t0.s) if t0.s @ t0.s > 0 else 1.0
+        self._size_floor = ring.beam_size() ** 2 - size2
+        self._bpm0, self._jbpm, self._und0, self._jund = b0, np.column_stack(jb), u0, np.column_stack(ju)
+        self._n_emit = len(self._emit.c)
+        self._stack = np.vstack([self._emit.r, js_])
+        self._offsets = np.concatenate([self._emit.c, t0.s])
         self.reference = x_ref
-        self._x = x_ref.copy()
+        self._x, self._dx = x_ref.copy(), np.zeros_like(x_ref)
+        self._u = self._offsets.copy()
 
     # -- corrector access ---------------------------------------------------
     def correctors(self) -> np.ndarray:
@@ -119,45 +146,49 @@ class LinearSurrogate:
     def check_range(self, values: np.ndarray) -> None:
         """Raise :class:`SurrogateRangeError` if ``values`` leave the validated range."""
         d = np.abs(values - self.reference)
-        limits = np.where(np.arange(len(d)) < self._nk, self.options["max_kick_change_rad"],
-                          self.options["max_skew_change_per_m"])
-        bad = np.flatnonzero(d > limits * (1 + 1e-9))
+        bad = np.flatnonzero(d > self._limits)
         if bad.size:
-            j = int(bad[np.argmax(d[bad] / limits[bad])])
+            j = int(bad[np.argmax(d[bad] / self._limits[bad])])
             raise SurrogateRangeError(
                 f"{self.corrector_names[j]} moved {d[j]:.3g} from the linearisation point, beyond the "
-                f"surrogate's validated {limits[j]:.3g} ({bad.size} correctors out of range)"
+                f"surrogate's validated {self._limits[j]:.3g} ({bad.size} correctors out of range)"
             )
 
     def set_correctors(self, values: Any) -> None:
         """Set all 81 correctors; re-linearise or refuse outside the validated range."""
-        from .ring import check_corrector_values
-
         v = check_corrector_values(values, len(self.corrector_names))
-        try:
-            self.check_range(v)
-        except SurrogateRangeError:
-            if not self.options["relinearise"]:
-                raise
-            self._ring.set_correctors(v)
-            self._linearise()
-        self._x = v
+        dx = v - self.reference
+        if (np.abs(dx) > self._limits).any():
+            try:
+                self.check_range(v)
+            except SurrogateRangeError:
+                if not self.options["relinearise"]:
+                    raise
+                self._ring.set_correctors(v)
+                self._linearise()
+                dx = v - self.reference
+        self._x, self._dx = v, dx
+        self._u = self._offsets + self._stack @ dx
 
     # -- readings -----------------------------------------------------------
     def vertical_emittance(self) -> float:
-        """Vertical emittance [m rad] from the linear residual."""
-        return self._emit(self._x - self.reference) + self.quantum_floor
+        """Vertical emittance [m rad] (quadratic model plus the quantum floor)."""
+        u = self._u[: self._n_emit]
+        return float(u @ u) + self.emittance_offset
 
     def beam_size(self) -> float:
         """Projected vertical beam size at the VBSM [m]."""
-        return float(np.sqrt(self._size2(self._x - self.reference) + self._size_floor))
+        u, n = self._u, self._n_emit
+        emit = float(u[:n] @ u[:n]) + self._emit.rest
+        size2 = self._beta_y * emit + self._s_scale * float(u[n:] @ u[n:])
+        return float(np.sqrt(max(size2, 0.0) + self._size_floor))
 
     def bpm_readings(self, rng: np.random.Generator | None = None) -> np.ndarray:
         """Vertical readings of the ring BPMs [m]."""
-        out = self._bpm0 + self._jbpm @ (self._x - self.reference)
+        out = self._bpm0 + self._jbpm @ self._dx
         return out if rng is None else out + rng.normal(0.0, self._bpm_resolution, out.shape)
 
     def undulator_bpm_readings(self, rng: np.random.Generator | None = None) -> np.ndarray:
         """Vertical readings of the 3 undulator BPMs [m]."""
-        out = self._und0 + self._jund @ (self._x - self.reference)
+        out = self._und0 + self._jund @ self._dx
         return out if rng is None else out + rng.normal(0.0, self._bpm_resolution, out.shape)

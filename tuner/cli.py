@@ -1,4 +1,4 @@
-"""The ``tuner`` command line: one sub-command group per package area.
+"""The tuner command line: one sub-command group per package area.
 
 Each area module exposes ``add_parser(subparsers)``, which registers its
 sub-command and sets ``func`` on the parser it creates.  Modules are imported
