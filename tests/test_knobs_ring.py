@@ -23,6 +23,7 @@ def test_spectrum_is_ordered_and_spans_several_decades(ring_knobs):
     assert np.all(np.diff(spectrum) <= 0)
     assert spectrum[0] > 0
     assert np.log10(spectrum[0] / spectrum[spectrum > 0][-1]) > 4
+    assert np.count_nonzero(spectrum > 0) > 70  # only a few directions are invisible to the emittance
     assert spectrum[0] / spectrum[7] > 3  # the leading knobs are stiff
 
 

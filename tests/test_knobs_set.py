@@ -75,6 +75,12 @@ def test_k15_and_step_follow_the_15_pm_rule(knobs, hessian):
     np.testing.assert_allclose(knobs.step_sizes, knobs.k15 * 2 / 7)
 
 
+def test_null_directions_get_zero_eigenvalue_and_infinite_k15(knobs):
+    # the synthetic Jacobian has 60 rows: 21 directions leave the emittance unchanged
+    assert np.count_nonzero(knobs.eigenvalues == 0) == 21 and np.all(knobs.eigenvalues[:60] > 0)
+    assert np.all(np.isinf(knobs.k15[60:])) and np.all(np.isfinite(knobs.k15[:60]))
+
+
 def test_subset_and_default_count(knobs):
     first = knobs.subset()
     assert first.count == 8 and first.labels == tuple(f"K{i}" for i in range(1, 9))

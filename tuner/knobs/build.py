@@ -16,6 +16,9 @@ from tuner.knobs.knobset import KnobSet, fix_signs
 from tuner.knobs.optics import corrector_phases
 from tuner.knobs.settings import KnobSettings, knob_settings
 
+#: Eigenvalues below this fraction of the largest are round-off: stored as exactly 0 (null directions).
+NULL_FRACTION = 1e-12
+
 
 def code_version() -> str:
     """Package version, plus the git commit when running from a checkout."""
@@ -35,6 +38,8 @@ def eigen_knobs(hessian: np.ndarray, corrector_names: Sequence[str], settings: K
     The Hessian is taken to the scaled space ``H_s = S H S`` (``S`` the diagonal
     of per-family scales), symmetrised and diagonalised; eigenvectors get the
     sign convention of :func:`fix_signs` and map back as ``v = S w``.
+    Eigenvalues below ``NULL_FRACTION`` of the largest are set to 0 (their
+    k15 is then infinite): directions the model cannot see.
     """
     names = tuple(corrector_names)
     hessian = np.asarray(hessian, dtype=float)
@@ -45,6 +50,7 @@ def eigen_knobs(hessian: np.ndarray, corrector_names: Sequence[str], settings: K
     values, vectors = np.linalg.eigh(0.5 * (scaled + scaled.T))
     order = np.argsort(values, kind="stable")[::-1]
     values, vectors = values[order], fix_signs(vectors[:, order])
+    values = np.where(values > NULL_FRACTION * max(values[0], 0.0), values, 0.0)
     return KnobSet(names, settings.units(names), scales, scales[:, None] * vectors, values, "eigen",
                    tuple(f"K{i + 1}" for i in range(len(names))), settings.step_rule, spectrum=values,
                    hessian=hessian, phases=phases, provenance=dict(provenance or {}),

@@ -30,7 +30,7 @@ def knob_wave(ks: KnobSet, knob: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 
 def plot_spectrum(ks: KnobSet, path: Path) -> Path:
-    """Fig. 1: eigenvalues normalised to the first, log scale; non-positive values are left out."""
+    """Fig. 1: eigenvalues normalised to the first, log scale; null (zero) eigenvalues are left out."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -45,7 +45,7 @@ def plot_spectrum(ks: KnobSet, path: Path) -> Path:
     ax.set_ylabel("eigenvalue / first eigenvalue")
     title = "Emittance Hessian spectrum"
     if not keep.all():
-        title += f" ({np.count_nonzero(~keep)} non-positive omitted)"
+        title += f" ({np.count_nonzero(~keep)} null omitted)"
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()

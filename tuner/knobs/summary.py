@@ -28,8 +28,8 @@ def summary(ks: KnobSet, rows: int | None = None) -> str:
     ]
     if ks.spectrum.size and ks.spectrum[0] > 0:
         positive = ks.spectrum[ks.spectrum > 0]
-        lines.append(f"spectrum: {ks.spectrum.size} eigenvalues spanning {np.log10(positive[0] / positive[-1]):.1f} "
-                     f"decades (positive ones)")
+        lines.append(f"spectrum: {positive.size} non-zero eigenvalues spanning "
+                     f"{np.log10(positive[0] / positive[-1]):.1f} decades, {ks.spectrum.size - positive.size} null")
     lines.append("")
     lines.append(f"{'knob':>6} {'curvature':>11} {'rel.':>9} {'k15':>9} {'step':>9} {'kick %':>7}  largest component")
     lines.append(f"{'':>6} {'[pm/u^2]':>11} {'':>9} {'[u]':>9} {'[u]':>9} {'':>7}")
