@@ -53,6 +53,9 @@ def test_build_writes_a_loadable_file(ring_knobs, tmp_path, capsys):
     assert ks.provenance["model_seed"] == 1 and ks.provenance["model_state"] == "uncorrected"
     assert ks.provenance["build_seconds"] > 0 and ks.kind == "eigen" and ks.count == 81
     assert np.all(np.diff(ks.spectrum) <= 0) and np.all(np.isfinite(ks.phases))
+    # the same model gives the same knobs (signs included)
+    stiff = ring_knobs.vectors[:, :8]
+    np.testing.assert_allclose(ks.vectors[:, :8], stiff, rtol=0, atol=1e-9 * np.abs(stiff).max())
 
 
 def test_build_rejects_an_unknown_state():
