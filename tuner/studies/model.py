@@ -1,0 +1,82 @@
+"""The study's knob model, and the lattices tuned in each trial with their validity tracked.
+
+Knobs come from a separate *model* lattice (``studies.model_seed``), built
+once per study in the parent process, saved beside the results and shipped
+to the workers; the lattices being tuned are other seeds.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from iocsim.config import load_config
+from tuner.knobs import KnobSet
+
+
+def model_knobs(out_dir: Path, seed: int, state: str, config: Mapping[str, Any] | None) -> KnobSet:
+    """All 81 eigen-knobs of the model ring (``seed``, ``state``), from ``out_dir`` if already built."""
+    path = Path(out_dir) / f"model_knobs_{seed}_{state}.npz"
+    if path.exists():
+        return KnobSet.load(path)
+    from iocsim.ring import SimulatedRing
+    from tuner.knobs import build_knobs
+
+    ring = SimulatedRing(seed, state, config=config)
+    ks = build_knobs(ring, config=config, provenance={"model_seed": seed, "model_state": state})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ks.save(path)
+    return ks
+
+
+def knob_digest(ks: KnobSet) -> str:
+    """Hash of a knob set's vectors and eigenvalues, so cached trials follow the knobs they used."""
+    h = hashlib.sha256(np.ascontiguousarray(ks.vectors).tobytes())
+    h.update(np.ascontiguousarray(ks.eigenvalues).tobytes())
+    return h.hexdigest()[:16]
+
+
+class TunedLattice:
+    """One misaligned ring seen by a trial: the model answering, and how far it was pushed.
+
+    With ``model="surrogate"`` the ring's linear-response surrogate is used;
+    ``validity="flag"`` lifts its range limits and records the largest
+    corrector change relative to the validated range (``max_range_ratio``; the
+    trial is flagged above 1), ``"relinearise"`` lets the surrogate
+    re-linearise on the full ring beyond it.  ``model="full"`` uses the ring.
+    """
+
+    def __init__(self, seed: int, state: str, model: str, validity: str, config: Mapping[str, Any] | None) -> None:
+        from iocsim.ring import SimulatedRing
+        from iocsim.surrogate import SURROGATE_DEFAULTS
+
+        ring = SimulatedRing(seed, state, config=config)
+        options = dict(SURROGATE_DEFAULTS, **(load_config(config)["ring"].get("surrogate") or {}))
+        nk = len(ring.kicker_names)
+        self.limits = np.where(np.arange(len(ring.corrector_names)) < nk, options["max_kick_change_rad"],
+                               options["max_skew_change_per_m"])
+        if model == "full":
+            self.model = ring
+        elif validity == "relinearise":
+            self.model = ring.surrogate(relinearise=True)
+        else:
+            self.model = ring.surrogate(max_kick_change_rad=np.inf, max_skew_change_per_m=np.inf)
+        self.start = np.array(self.model.correctors(), dtype=float)
+        self.max_range_ratio = 0.0
+
+    def set_change(self, change: np.ndarray) -> None:
+        """Set the correctors to the start plus ``change`` (81 values, kicks [rad], skews [1/m])."""
+        self.max_range_ratio = max(self.max_range_ratio, float(np.max(np.abs(change) / self.limits)))
+        self.model.set_correctors(self.start + change)
+
+    def beam_size(self) -> float:
+        """Noiseless projected vertical beam size at the VBSM [m]."""
+        return float(self.model.beam_size())
+
+    def undulator_orbit(self, rng: np.random.Generator | None = None) -> np.ndarray:
+        """Vertical readings of the three undulator BPMs [m]."""
+        return np.asarray(self.model.undulator_bpm_readings(rng), dtype=float)
