@@ -1,6 +1,57 @@
 # Configuration of the simulated CESR-like ring, its soft IOC and the tuner.
 # Every key is documented in docs/; unknown keys are refused with an error.
-ring: {}
+ring:
+  # The simulated ring (docs/ring.md).  SI units: m, rad, 1/m, eV, V.
+  lattice:
+    energy_ev: 5.3e+9
+    circumference_m: 768.0
+    n_cells: 50               # FODO cells, one sector dipole each
+    dipole_length_m: 6.16     # sets rho = 49 m, hence the energy spread
+    quad_length_m: 0.6
+    sext_length_m: 0.25
+    tunes: [11.29, 8.79]      # fitted with the QF/QD families
+    chromaticity: [1.0, 1.0]  # fitted with the SF/SD families
+    vbsm_cell: 1              # the VBSM source point is in this cell's dipole
+    vbsm_fraction: 0.85       # ... at this fraction of its length
+    vbsm_beta_m: [4.8, 15.5]  # matched with the four nearest quadrupoles
+    undulator_cell: 26
+    undulator_length_m: 2.0
+    n_extra_vkicks: 7         # 50 kickers by the QDs plus these by QFs = 57
+    n_skew_quads: 24
+    rf_voltage_v: 6.0e+6
+    harmonic_number: 1281
+  errors:
+    # rms values of Gaussian errors, truncated (redrawn) beyond truncation_sigma
+    truncation_sigma: 2.5
+    quad_offset_m: [150.0e-6, 150.0e-6]   # [x, y]
+    quad_roll_rad: 150.0e-6
+    quad_strength_rel: 1.0e-3
+    sext_offset_m: [150.0e-6, 250.0e-6]
+    sext_roll_rad: 150.0e-6
+    sext_strength_rel: 1.0e-3
+    dipole_roll_rad: 100.0e-6
+    dipole_strength_rel: 2.0e-4
+    bpm_offset_m: [100.0e-6, 100.0e-6]
+    bpm_gain_rel: 0.01
+    bpm_roll_rad: 5.0e-4
+    bpm_resolution_m: 2.0e-6              # one reading
+  orbit_correction:
+    iterations: 4
+    svd_cut: 1.0e-3            # singular values kept relative to the largest
+    error_ramp: [0.25, 0.5, 1.0]
+  coupling_correction:
+    iterations: 3
+    rf_shift_hz: 500.0         # dispersion measurement
+    coupling_kick_rad: 100.0e-6
+    measurement_averages: 16   # BPM readings averaged per orbit
+    weight_orbit_m: 50.0e-6    # weight of the vertical orbit in the fit
+    lm_damping: 1.0e-3
+  surrogate:
+    kick_step_rad: 2.0e-5       # finite-difference steps
+    skew_step_per_m: 2.0e-4
+    max_kick_change_rad: 50.0e-6   # validated range from the linearisation point
+    max_skew_change_per_m: 5.0e-4
+    relinearise: false          # beyond the range: re-linearise, or refuse
 ioc:
   # Soft IOC (docs/iocsim.md).  Times in s, rates in Hz, current in mA.
   settle_time: 0.5        # magnet ramp time; --settle-time overrides
@@ -65,3 +116,17 @@ daemon:
   # Beam-size averaging: n_readings, mean of those within window [um] of the minimum, min_good needed.
   measure: {settle_time: 0.5, n_readings: 10, window: 4.0, min_good: 5, max_retries: 3}
   run: {algorithm: RCDS, n_knobs: 8, on_finish: best, on_abort: restore}
+studies:
+  # Paper simulation studies (docs/studies.md).  Results go to out_dir/<study>/; trials are cached there.
+  out_dir: data/studies
+  seed: 2024              # study seed: per-trial generators from SeedSequence(seed, spawn_key=(lattice,))
+  model_seed: 10000       # knobs come from this separate model lattice
+  # Figs. 3/4: 1-D searches along knob j within +-min(half_width_k15 * k15_j, max_half_width) [knob units].
+  knob_count: {lattices: 20, first_lattice: 1, states: [uncorrected, corrected],
+               half_width_k15: 3.0, max_half_width: 10.0, xatol: 1.0e-3}
+  # Tables II/III: every gene within +-half_width scaled units times the range factor (paper: 179 lattices).
+  ga_genes: {lattices: 20, first_lattice: 1, state: uncorrected,
+             gene_sets: [knobs8, mixed8, knobs16, knobs81, magnets81],
+             half_width: 3.0, ranges: {narrow: 1.0, wide: 10.0}, population: 30, generations: 30, noise: true}
+  # flag: lift the surrogate's limits and flag trials beyond them; relinearise: re-linearise there (slow).
+  surrogate: {validity: flag}

@@ -90,5 +90,31 @@ def check_keys(section: Mapping[str, Any], allowed: Mapping[str, Any], where: st
         value = section.get(key, default)
         if isinstance(default, Mapping) and default:
             value = check_keys(value if value is not None else {}, default, f"{where}.{key}")
+        elif key in section:
+            _check_type(value, default, f"{where}.{key}")
         merged[key] = value
     return merged
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _check_type(value: Any, default: Any, where: str) -> None:
+    """Refuse a value whose kind differs from its default's (number, flag, text, list)."""
+    if _is_number(default):
+        ok = _is_number(value)
+        kind = "a number (YAML needs a dot and a signed exponent, e.g. 5.3e+9)"
+    elif isinstance(default, bool):
+        ok, kind = isinstance(value, bool), "true or false"
+    elif isinstance(default, str):
+        ok, kind = isinstance(value, str), "a string"
+    elif isinstance(default, (list, tuple)):
+        ok, kind = isinstance(value, (list, tuple)), "a list"
+        if ok and default and all(_is_number(d) for d in default):
+            ok = len(value) == len(default) and all(_is_number(v) for v in value)
+            kind = f"a list of {len(default)} numbers"
+    else:
+        return
+    if not ok:
+        raise ConfigError(f"{where} must be {kind}, got {value!r}")

@@ -63,7 +63,9 @@ class OrbitSolver:
     The fixed-point condition is pyAT's (``find_orbit6``).
     """
 
-    XY_STEP, DP_STEP = 3e-8, 3e-6
+    #: Offsets either side of the orbit: half of pyAT's XYStep / DPStep, as ``find_m66``
+    #: uses, which keeps this and ``ohmi_envelope`` within ~3e-7 of each other.
+    XY_STEP, DP_STEP = 1.5e-8, 1.5e-6
 
     def __init__(self, ring: at.Lattice, tolerance: float = 1e-12, max_iterations: int = 20):
         self.ring = ring

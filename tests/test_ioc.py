@@ -16,7 +16,8 @@ from epics import dbr
 from scipy import stats
 
 from iocsim.vbsm import VBSMNoise
-from tests.fixtures.ioc import free_port, ioc_env, iocsim_command, put_status, start_ioc, stop_ioc_process
+from tests.fixtures.ca_ports import free_port
+from tests.fixtures.ioc import ioc_env, iocsim_command, put_status, stop_ioc_process
 
 pytestmark = pytest.mark.timeout(300)
 
