@@ -130,3 +130,17 @@ studies:
              half_width: 3.0, ranges: {narrow: 1.0, wide: 10.0}, population: 30, generations: 30, noise: true}
   # flag: lift the surrogate's limits and flag trials beyond them; relinearise: re-linearise there (slow).
   surrogate: {validity: flag}
+studies:
+  # Paper simulation studies (docs/studies.md).  Results go to out_dir/<study>/; trials are cached there.
+  out_dir: data/studies
+  seed: 2024              # study seed: per-trial generators from SeedSequence(seed, spawn_key=(lattice,))
+  model_seed: 10000       # knobs come from this separate model lattice
+  # Figs. 3/4: 1-D searches along knob j within +-min(half_width_k15 * k15_j, max_half_width) [knob units].
+  knob_count: {lattices: 20, first_lattice: 1, states: [uncorrected, corrected],
+               half_width_k15: 3.0, max_half_width: 10.0, xatol: 1.0e-3}
+  # Tables II/III: every gene within +-half_width scaled units times the range factor (paper: 179 lattices).
+  ga_genes: {lattices: 20, first_lattice: 1, state: uncorrected,
+             gene_sets: [knobs8, mixed8, knobs16, knobs81, magnets81],
+             half_width: 3.0, ranges: {narrow: 1.0, wide: 10.0}, population: 30, generations: 30, noise: true}
+  # flag: lift the surrogate's limits and flag trials beyond them; relinearise: re-linearise there (slow).
+  surrogate: {validity: flag}

@@ -1,0 +1,88 @@
+"""Each study end to end at a tiny size: real rings and surrogates, local processes and a 2-worker Dask cluster."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import yaml
+
+from tests.fixtures.studies import tiny_config
+from tuner.cli import main
+from tuner.studies import ga_genes, spectrum
+from tuner.studies.executor import Execution
+
+TIMING = ("trial_s", "model_s")
+SERIAL = Execution(processes=0, progress=False)
+GA = {"lattices": 2, "population": 6, "generations": 3, "gene_sets": ["knobs8", "mixed8", "magnets81"]}
+
+
+def trial_results(out_dir):
+    """Every cached trial result without its timing fields, keyed by file name."""
+    found = {}
+    for path in sorted(out_dir.glob("trials/*.json")):
+        result = json.loads(path.read_text())["result"]
+        found[path.name] = {k: v for k, v in result.items() if k not in TIMING}
+    return found
+
+
+@pytest.mark.timeout(300)
+def test_ga_genes_dask_matches_single_process_and_resumes(study_out):
+    cfg = tiny_config(ga_genes=dict(GA, lattices=1))
+    serial_dir, dask_dir = study_out("serial"), study_out("dask")
+    first = ga_genes.run(cfg, serial_dir, SERIAL)
+    assert first["facts"]["computed_trials"] == 1
+    cfg2 = tiny_config(ga_genes=GA)
+    resumed = ga_genes.run(cfg2, serial_dir, SERIAL)
+    assert (resumed["facts"]["computed_trials"], resumed["facts"]["cached_trials"]) == (1, 1)
+    on_dask = ga_genes.run(cfg2, dask_dir, Execution(workers=2, progress=False))
+    assert on_dask["facts"]["computed_trials"] == 2
+    assert trial_results(dask_dir / "ga-genes") == trial_results(serial_dir / "ga-genes")
+    assert on_dask["tables"] == resumed["tables"]
+    narrow = resumed["tables"]["narrow"]
+    assert narrow["trials"] == 2 and len(narrow["fraction"]) == 3
+    for a in range(3):
+        for b in range(3):
+            if a != b:  # wins of a over b plus wins of b over a plus ties make all trials
+                total = (narrow["fraction"][a][b] + narrow["fraction"][b][a]) * 2 + narrow["ties"][a][b]
+                assert total == pytest.approx(2)
+    wide = resumed["tables"]["wide"]
+    assert wide["max_range_ratio"]["magnets81"] > narrow["max_range_ratio"]["magnets81"]
+    out = serial_dir / "ga-genes"
+    for name in ("ga_genes.md", "ga_genes.json", "ga_genes_narrow.csv", "study_ga_genes_wide.png"):
+        assert (out / name).stat().st_size > 0
+    assert "0.63" in (out / "ga_genes.md").read_text()  # the paper's 8 knobs vs 8 mixed cell, beside ours
+
+
+@pytest.mark.timeout(300)
+def test_knob_count_cli_end_to_end_and_replot(study_out, tmp_path, capsys):
+    out = study_out("kc")
+    cfg_path = tmp_path / "cfg.yaml"
+    cfg_path.write_text(yaml.safe_dump(tiny_config(knob_count={"lattices": 2})))
+    argv = ["study", "knob-count", "--config", str(cfg_path), "--out", str(out), "--state", "uncorrected",
+            "--processes", "0", "--no-progress"]
+    assert main(argv) == 0
+    data = json.loads((out / "knob-count" / "knob_count.json").read_text())
+    s = data["summaries"]["uncorrected"]
+    assert data["facts"]["computed_trials"] == 2 and len(s["mean_m"]) == 82
+    assert all(b <= a for a, b in zip(s["mean_m"], s["mean_m"][1:]))  # each search keeps or improves
+    assert s["mean_m"][-1] < 0.8 * s["mean_m"][0]
+    assert s["flagged"] == sum(t["flagged"] for t in trial_results(out / "knob-count").values())
+    (out / "knob-count" / "study_knob_count_uncorrected.png").unlink()
+    assert main(argv) == 0
+    assert "0 trials computed, 2 cached" in capsys.readouterr().out
+    assert (out / "knob-count" / "study_knob_count_uncorrected.png").exists()
+
+
+def test_spectrum_end_to_end(study_out):
+    out = study_out("sp", ("spectrum",))
+    data = spectrum.run(None, out)
+    assert data["knob1_crests"] == 9 and data["decades"] > 3
+    assert len(data["eigenvalues"]) == 81
+    for name in ("study_spectrum.png", "study_knob1_phase.png", "spectrum.md", "spectrum.csv"):
+        assert (out / "spectrum" / name).stat().st_size > 0
+
+
+def test_unknown_range_is_refused(study_out, capsys):
+    assert main(["study", "ga-genes", "--out", str(study_out("bad")), "--range", "huge", "--no-progress"]) == 2
+    assert "huge" in capsys.readouterr().err
