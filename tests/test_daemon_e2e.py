@@ -64,6 +64,9 @@ def test_rcds_run_reduces_beam_size_and_applies_best(daemon_factory, ca):
     assert best < 0.8 * initial and final < 0.85 * initial
     history = ca.tuner("HIST:SIGY", as_string=False)
     assert len(history) == int(ca.tuner("NEVAL", as_string=False)) >= 10
+    # 30 evaluations are fewer than one Powell pass over 4 knobs: the budget ends the run, exactly.
+    assert int(ca.tuner("NEVAL", as_string=False)) == int(ca.tuner("NPLAN", as_string=False)) == 30
+    assert float(ca.tuner("PERCENT", as_string=False)) == pytest.approx(100.0)
     run = load_run(ca.tuner("ARCHIVE"))
     assert run.state == "DONE" and len(run.evaluations) == len(history)
     assert np.allclose(ca.setpoints(), run.best()["setpoints"], atol=1e-6)  # best setting left applied
@@ -163,6 +166,9 @@ def test_ga_run_reduces_beam_size(daemon_factory, ca):
     ca.wait_state("DONE", timeout=180)
     assert float(ca.tuner("BEST", as_string=False)) < float(ca.tuner("INITIAL", as_string=False))
     assert int(ca.tuner("GA:GEN", as_string=False)) >= 2
+    n_eval = int(ca.tuner("NEVAL", as_string=False))
+    assert n_eval == int(ca.tuner("NPLAN", as_string=False)) >= 8 * 3  # re-measurements counted in the plan
+    assert float(ca.tuner("PERCENT", as_string=False)) == pytest.approx(100.0)
     assert len(ca.tuner("GA:FRONT:SIGY", as_string=False)) == len(ca.tuner("GA:FRONT:ORBIT", as_string=False)) > 0
 
 
@@ -184,3 +190,20 @@ def test_sigkill_mid_run_then_restart_finds_run_and_restores(daemon_factory, ca,
         time.sleep(0.1)
     assert np.allclose(ca.setpoints(), before, atol=1e-9)
     assert unfinished_runs(tmp_path / "runs") == []
+
+
+def test_knobs_built_from_the_model_without_a_knob_file_then_cached(daemon_factory, ca, tmp_path):
+    model = {"seed": 1000, "state": "corrected", "count": 8}
+    daemon = daemon_factory(knob_file="", model=model, ready_timeout=240, rcds_max_evals=40)
+    for text in (ca.tuner("MSG"), ca.tuner("KNOBSRC")):
+        assert "no knob file configured" in text and "seed 1000, state corrected" in text and "built now" in text
+    assert "building knobs from the model lattice seed 1000" in daemon.log.read_text()
+    [cached] = (tmp_path / "runs" / "model-knobs").glob("model-s1000-corrected-*.npz")
+    ca.put("CMD", "START")
+    assert ca.wait_state("DONE") == "DONE"
+    assert float(ca.tuner("BEST", as_string=False)) < 0.9 * float(ca.tuner("INITIAL", as_string=False))
+    daemon.stop()
+    mtime = cached.stat().st_mtime_ns
+    daemon.start(timeout=60)
+    assert "loaded from the cache" in ca.tuner("KNOBSRC") and str(cached) in ca.tuner("KNOBSRC")
+    assert cached.stat().st_mtime_ns == mtime

@@ -55,10 +55,16 @@ def make_optimizer(params: Mapping[str, Any], k15: np.ndarray, noise: float, see
 
 
 def planned_evaluations(params: Mapping[str, Any]) -> int:
-    """Evaluations a run plans (the budget for RCDS; population x generations for GA)."""
+    """Evaluations a run plans at its start: the RCDS budget, or population x generations for GA
+    (GA re-measurements are added as they are asked)."""
     if params["algorithm"] == "RCDS":
         return int(params["rcds_max_evals"])
     return int(params["ga_population"] * params["ga_generations"])
+
+
+def evaluation_budget(params: Mapping[str, Any]) -> float:
+    """The most evaluations a run may make: the RCDS budget; GA ends by generations instead."""
+    return float(params["rcds_max_evals"]) if params["algorithm"] == "RCDS" else float("inf")
 
 
 class Runner:
@@ -199,7 +205,8 @@ class Runner:
         self.initial = initial
         self.recovered = None
         self.run_knobs = knobs
-        self.publish(RUNID=self.journal.run_id[:39], ARCHIVE=str(self.journal.path), NPLAN=planned_evaluations(params),
+        self.budget, self.n_plan = evaluation_budget(params), planned_evaluations(params)
+        self.publish(RUNID=self.journal.run_id[:39], ARCHIVE=str(self.journal.path), NPLAN=self.n_plan,
                      NEVAL=0, PERCENT=0.0, INITIAL=float("nan"), BEST=float("nan"), FINAL=float("nan"),
                      **{"HIST:N": np.zeros(0), "HIST:SIGY": np.zeros(0), "GA:FRONT:SIGY": np.zeros(0),
                         "GA:FRONT:ORBIT": np.zeros(0), "GA:GEN": 0, "GA:EPS": 0.0, "KNOBS": np.zeros(knobs.count)})
@@ -286,10 +293,11 @@ class Runner:
     def _evaluate_next(self) -> None:
         opt = self.optimizer
         if self.pending is None:
-            if opt.done:
-                self._feed(Event.FINISHED, f"{self.n_eval} evaluations")
+            if opt.done or self.n_eval >= self.budget:
+                self._feed(Event.FINISHED, self._finish_reason())
                 return
             self.pending, self.told = np.atleast_2d(opt.ask()), []
+            self._plan_batch(len(self.pending))
         x = self.pending[len(self.told)]
         target = self.initial + self.run_knobs.corrector_change(x) / self.machine.scales
         try:
@@ -314,6 +322,21 @@ class Runner:
         self.journal.append("eval", index=self.n_eval, knobs=x, setpoints=target, objectives=objectives,
                             summary=summary, **result)
         self._publish_progress(x, result["beam_size"], summary)
+
+    def _plan_batch(self, size: int) -> None:
+        """GA: count the asked batch (re-measurements included) and the generations still to come."""
+        if self.params["algorithm"] != "GA":
+            return
+        remaining = self.params["ga_generations"] - self.optimizer.generation - 1
+        n_plan = self.n_eval + size + remaining * self.params["ga_population"]
+        if n_plan != self.n_plan:
+            self.n_plan = n_plan
+            self.publish(NPLAN=n_plan)
+
+    def _finish_reason(self) -> str:
+        if self.optimizer.done:
+            return f"{self.params['algorithm']} finished after {self.n_eval} of {self.n_plan} planned evaluations"
+        return f"evaluation budget of {self.n_eval} reached"
 
     def _measure(self, interruptible: bool = True) -> dict[str, Any]:
         """Settle, then the beam size by the averaging rule [VBSM units], orbit and current."""
@@ -356,9 +379,8 @@ class Runner:
 
     def _publish_progress(self, x: np.ndarray, size: float, summary: Mapping[str, Any]) -> None:
         self.history.append(size)
-        n_plan = planned_evaluations(self.params)
         update: dict[str, Any] = {
-            "NEVAL": self.n_eval, "PERCENT": min(100.0, 100.0 * self.n_eval / n_plan), "BEST": self.best_size,
+            "NEVAL": self.n_eval, "PERCENT": 100.0 * self.n_eval / self.n_plan, "BEST": self.best_size,
             "KNOBS": x, "HIST:N": np.arange(1, len(self.history) + 1), "HIST:SIGY": np.array(self.history),
         }
         if self.params["algorithm"] == "GA":
@@ -374,6 +396,7 @@ class Runner:
         self.pending: np.ndarray | None = None
         self.told: list[list[float]] = []
         self.n_eval = 0
+        self.budget, self.n_plan = float("inf"), 1
         self.history: list[float] = []
         self.initial: np.ndarray | None = getattr(self, "initial", None)
         self.initial_size: float | None = None

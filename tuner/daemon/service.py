@@ -17,32 +17,26 @@ from iocsim.config import load_config
 from tuner.daemon.control import ControlServer, knob_file_checker
 from tuner.daemon.journal import data_dir
 from tuner.daemon.machine import Machine, corrector_names
+from tuner.daemon.model_knobs import model_knobs
 from tuner.daemon.runner import Runner
 from tuner.daemon.settings import daemon_settings
 
 log = logging.getLogger("tuner.daemon")
 
 
-def knob_loader(settings: Mapping[str, Any], config: Mapping[str, Any]):
+def knob_loader(settings: Mapping[str, Any], config: Mapping[str, Any], directory: Path):
     """A callable giving ``(KnobSet, description)``: the configured knob file, else knobs built
-    from the model named in ``daemon.model`` (a misaligned model lattice, not the machine)."""
+    from the model named in ``daemon.model`` (a misaligned model lattice, not the machine),
+    cached under ``directory``."""
     names = corrector_names(settings["machine"])
 
     def load() -> tuple[Any, str]:
-        from tuner.knobs import KnobSet, build_knobs
-
         if settings["knob_file"]:
+            from tuner.knobs import KnobSet
+
             knobs = KnobSet.load(settings["knob_file"], names)
             return knobs, f"knobs from file {settings['knob_file']} ({knobs.count} knobs)"
-        from iocsim.ring import SimulatedRing
-
-        model = settings["model"]
-        ring = SimulatedRing(seed=model["seed"], state=model["state"], config=config)
-        knobs = build_knobs(ring, config=config, provenance={"built_by": "tuner daemon at start-up"})
-        knobs.check_corrector_names(names, "model knobs")
-        knobs = knobs.subset(min(model["count"], knobs.count))
-        return knobs, (f"no knob file configured: built {knobs.count} knobs from the model lattice "
-                       f"(seed {model['seed']}, state {model['state']}), not from the machine")
+        return model_knobs(settings["model"], config, names, directory)
 
     return load
 
@@ -56,7 +50,8 @@ async def _serve(settings: Mapping[str, Any], config: Mapping[str, Any], stop: t
     control.bind(loop)
     machine = Machine(settings["machine"], settings["watch"], interrupt)
     directory = data_dir(settings["data_dir"])
-    runner = Runner(settings, machine, knob_loader(settings, config), control.publish, commands, directory)
+    knobs = knob_loader(settings, config, directory)
+    runner = Runner(settings, machine, knobs, control.publish, commands, directory)
     worker = threading.Thread(target=runner.serve, args=(stop,), name="tuner-worker", daemon=True)
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)

@@ -70,6 +70,7 @@ DEFAULTS: dict[str, Any] = {
 }
 
 ON_FINISH = ("best", "keep")
+MODEL_STATES = ("uncorrected", "corrected", "ideal")
 ON_ABORT = ("restore", "keep", "best")
 
 
@@ -96,6 +97,9 @@ def daemon_settings(config: Mapping[str, Any] | str | None = None) -> dict[str, 
         lim = merged["limits"][family]
         if not all(_number(lim[k]) for k in lim) or not lim["low"] < lim["high"] or lim["max_step"] <= 0:
             raise ConfigError(f"daemon.limits.{family} needs finite low < high and max_step > 0, got {lim}")
+    model = merged["model"]
+    if model["state"] not in MODEL_STATES or model["seed"] < 0 or model["count"] < 1:
+        raise ConfigError(f"daemon.model needs seed >= 0, state in {MODEL_STATES} and count >= 1, got {model}")
     run = merged["run"]
     if run["algorithm"] not in ("RCDS", "GA"):
         raise ConfigError(f"daemon.run.algorithm must be RCDS or GA, got {run['algorithm']!r}")
