@@ -24,9 +24,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 for _key in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_key, "1")
 
-from iocsim.config import load_config  # noqa: E402
-from tuner.studies import ga_genes  # noqa: E402
-from tuner.studies.executor import Execution  # noqa: E402
+from iocsim.config import load_config
+from tuner.studies import ga_genes
+from tuner.studies.executor import Execution
 
 PAPER_TRIALS = 179
 TARGET_S = 600

@@ -120,7 +120,8 @@ def run_trials(fn: Trial, params_list: Sequence[Mapping[str, Any]], context: Any
 
 def _run_dask(fn: Trial, params_list: Sequence[Mapping[str, Any]], todo: list[int], context: Any,
               execution: Execution, finish: Callable[[int, dict[str, Any]], None]) -> None:
-    from dask.distributed import Client, LocalCluster, as_completed as dask_completed
+    from dask.distributed import Client, LocalCluster
+    from dask.distributed import as_completed as dask_completed
 
     cluster = None
     if execution.scheduler:

@@ -12,6 +12,7 @@ judged on the noiseless objectives of those individuals.
 from __future__ import annotations
 
 import csv
+import functools
 import itertools
 import time
 from collections.abc import Mapping
@@ -21,12 +22,26 @@ from typing import Any
 import numpy as np
 
 from iocsim.vbsm import VBSMNoise
-from tuner.algorithms import SPEA2, Problem, majority_comparison, measure_beam_size, orbit_objective
+from tuner.algorithms import (
+    SPEA2,
+    Problem,
+    majority_comparison,
+    measure_beam_size,
+    orbit_objective,
+)
 from tuner.algorithms.config import algorithm_settings
 from tuner.knobs import KnobSet
 
 from .cache import TrialCache
-from .common import StudyContext, config_digest, load_sections, pyplot, run_facts, trial_rngs, write_json
+from .common import (
+    StudyContext,
+    config_digest,
+    load_sections,
+    pyplot,
+    run_facts,
+    trial_rngs,
+    write_json,
+)
 from .executor import Execution, run_trials
 from .model import TunedLattice, knob_digest, model_knobs
 from .settings import GENE_SETS, study_settings
@@ -65,7 +80,7 @@ class Objectives:
             size = self.lat.beam_size()
             rng = self.rng if noisy else None
             if rng is not None:
-                size = measure_beam_size(lambda n: self.vbsm.sample(rng, size, n), **self.measurement).mean
+                size = measure_beam_size(functools.partial(self.vbsm.sample, rng, size), **self.measurement).mean
             out[i] = size, orbit_objective(self.lat.undulator_orbit(rng), self.orbit_target)
         return out
 
@@ -183,13 +198,13 @@ def plot(table: dict[str, Any], rng_name: str, path: Path) -> Path:
 def report(tabs: dict[str, Any], facts: dict[str, Any]) -> str:
     """Markdown: each table cell as ours [95 % Wilson CI] beside the paper's, and what agrees or differs."""
     lines = ["# GA gene study (paper Tables II and III)", "",
-             f"Lattices: {facts['lattices']} (paper: 179); SPEA2 population {facts['population']}, "
+             (f"Lattices: {facts['lattices']} (paper: 179); SPEA2 population {facts['population']}, "
              f"{facts['generations']} generations (paper: 30 x 30); genes within +-{facts['half_width']} scaled "
              f"units (narrow) times the range factor; model: {facts['model']}, validity policy "
              f"{facts['validity']}; {facts['execution']}; wall time {facts['wall_s']} s "
-             f"({facts['computed_trials']} trials computed, {facts['cached_trials']} from the cache).", "",
-             "Each cell: fraction of trials where the row's final population holds the majority of the joint "
-             "non-dominated front with the column's, [95 % Wilson interval], then the paper's value.", ""]
+             f"({facts['computed_trials']} trials computed, {facts['cached_trials']} from the cache)."), "",
+             ("Each cell: fraction of trials where the row's final population holds the majority of the joint "
+             "non-dominated front with the column's, [95 % Wilson interval], then the paper's value."), ""]
     for rng_name, t in tabs.items():
         names, paper = t["gene_sets"], PAPER.get(rng_name)
         lines += [f"## Table {TABLE.get(rng_name, rng_name)}: {rng_name} range", "",

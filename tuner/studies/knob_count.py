@@ -19,7 +19,14 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from .cache import TrialCache
-from .common import StudyContext, config_digest, load_sections, pyplot, run_facts, write_json
+from .common import (
+    StudyContext,
+    config_digest,
+    load_sections,
+    pyplot,
+    run_facts,
+    write_json,
+)
 from .executor import Execution, run_trials
 from .model import TunedLattice, knob_digest, model_knobs
 from .settings import study_settings
@@ -32,6 +39,16 @@ CHECKPOINTS = (1, 2, 4, 8, 16, 32, 81)
 def search_bounds(k15: np.ndarray, half_width_k15: float, max_half_width: float) -> np.ndarray:
     """Half-width of each knob's search [knob units]: ``min(half_width_k15 * k15, max_half_width)``."""
     return np.minimum(half_width_k15 * np.where(np.isfinite(k15), k15, np.inf), max_half_width)
+
+
+def _along(size_at: Any, base: np.ndarray, j: int) -> Any:
+    """Beam size as a function of knob ``j`` alone, the other amplitudes held at ``base``."""
+
+    def f(t: float) -> float:
+        base[j] = t
+        return size_at(base)
+
+    return f
 
 
 def trial(params: Mapping[str, Any], context: StudyContext) -> dict[str, Any]:
@@ -51,13 +68,7 @@ def trial(params: Mapping[str, Any], context: StudyContext) -> dict[str, Any]:
 
     sizes = [size_at(amplitudes)]
     for j in range(ks.count):
-        trial_a = amplitudes.copy()
-
-        def along(t: float) -> float:
-            trial_a[j] = t
-            return size_at(trial_a)
-
-        res = minimize_scalar(along, bounds=(-bounds[j], bounds[j]), method="bounded",
+        res = minimize_scalar(_along(size_at, amplitudes.copy(), j), bounds=(-bounds[j], bounds[j]), method="bounded",
                               options={"xatol": params["xatol"]})
         if res.fun < sizes[-1]:
             amplitudes[j] = float(res.x)
@@ -129,26 +140,26 @@ def write_csv(summaries: dict[str, dict[str, Any]], path: Path) -> Path:
 def report(summaries: dict[str, dict[str, Any]], facts: dict[str, Any]) -> str:
     """Markdown report: figures, improvement shares, comparison with the paper's Figs. 3 and 4."""
     lines = ["# Knob-count study (paper Figs. 3 and 4)", "",
-             f"Lattices per state: {facts['lattices']} (paper: 1000); model knobs from lattice seed "
+             (f"Lattices per state: {facts['lattices']} (paper: 1000); model knobs from lattice seed "
              f"{facts['model_seed']}; model: {facts['model']}; {facts['execution']}; wall time {facts['wall_s']} s "
-             f"({facts['computed_trials']} trials computed, {facts['cached_trials']} from the cache).", ""]
+             f"({facts['computed_trials']} trials computed, {facts['cached_trials']} from the cache)."), ""]
     for state, s in summaries.items():
         mean = np.array(s["mean_m"]) * 1e6
         lines += [f"## Fig. {FIGURE[state]}: from the {state} state", "",
                   f"![Fig. {FIGURE[state]}](study_knob_count_{state}.png)", "",
-                  f"Mean beam size: {mean[0]:.2f} um before tuning, {mean[8]:.2f} um after 8 knobs, "
+                  (f"Mean beam size: {mean[0]:.2f} um before tuning, {mean[8]:.2f} um after 8 knobs, "
                   f"{mean[-1]:.2f} um after all {len(mean) - 1}.  "
                   f"Surrogate range: {s['flagged']} of {s['lattices']} lattices left the validated range "
-                  f"(largest change {s['max_range_ratio']:.2f} x the limit).", "",
+                  f"(largest change {s['max_range_ratio']:.2f} x the limit)."), "",
                   "| knobs tuned N | " + " | ".join(s["improvement_share"]) + " |",
                   "|---|" + "---|" * len(s["improvement_share"]),
                   "| share of the total improvement | " + " | ".join(
                       "-" if v is None else f"{v:.2f}" for v in s["improvement_share"].values()) + " |", ""]
     lines += ["## Comparison with the paper", "",
-              "The paper's figures give no numbers in its text, only the shape: from the uncorrected state "
+              ("The paper's figures give no numbers in its text, only the shape: from the uncorrected state "
               "\"almost all the improvement in the beam size is due to the tuning of the first few knobs\"; "
               "after the Levenberg-Marquardt correction the first few knobs are still disproportionately "
-              "effective, \"although the contrast is not as stark\".", ""]
+              "effective, \"although the contrast is not as stark\"."), ""]
     for state, s in summaries.items():
         share8 = s["improvement_share"].get("8")
         if share8 is None:
@@ -162,9 +173,9 @@ def report(summaries: dict[str, dict[str, Any]], facts: dict[str, Any]) -> str:
         if u is not None and c is not None:
             lines.append(f"* Contrast: {u:.0%} (uncorrected) against {c:.0%} (corrected); the paper says the "
                          f"corrected case is less stark, which {'agrees' if c < u else 'differs'} here.")
-    lines += ["", "Differences in kind: our ring is a CESR-like model (50 cells, errors from physics-notes, not "
+    lines += ["", ("Differences in kind: our ring is a CESR-like model (50 cells, errors from physics-notes, not "
               "CESR's tolerance table), the knobs come from one other misaligned lattice, and the one-dimensional "
-              "searches are noiseless and bounded (see `studies.knob_count` in config/cesr.yaml).", ""]
+              "searches are noiseless and bounded (see `studies.knob_count` in config/cesr.yaml)."), ""]
     return "\n".join(lines)
 
 

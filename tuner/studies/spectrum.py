@@ -51,8 +51,8 @@ def report(d: dict[str, Any]) -> str:
         f"| decades spanned by the non-zero eigenvalues | {d['decades']:.1f} | exponential decay (Fig. 1) |",
         f"| null (round-off) eigenvalues | {d['null_eigenvalues']} | not stated |",
         f"| crests of knob 1 against vertical phase | {d['knob1_crests']} | {PAPER_CRESTS} (tune 8.79) |",
-        f"| kicker share of knob 1 (scaled units) | {d['knob1_kicker_share']:.2f} | skew quads small in the "
-        "first knobs |", "",
-        f"Knob 1 {'agrees' if d['knob1_crests'] == PAPER_CRESTS else 'differs'} with the paper's betatron wave "
+        (f"| kicker share of knob 1 (scaled units) | {d['knob1_kicker_share']:.2f} | skew quads small in the "
+        "first knobs |"), "",
+        (f"Knob 1 {'agrees' if d['knob1_crests'] == PAPER_CRESTS else 'differs'} with the paper's betatron wave "
         "of 9 crests; the spectrum falls over several decades as in Fig. 1 (our ring is a CESR-like model, so the "
-        "exact eigenvalues differ).", ""])
+        "exact eigenvalues differ)."), ""])
