@@ -2,7 +2,10 @@
 
 Prints the initial and final beam size and the run's archive file, then
 stops both processes.  Without ``--knob-file`` the daemon builds its knobs
-from the model lattice named in the configuration (this takes a while).
+from the model lattice named in the configuration (a different error seed
+than the simulated machine); the first demo spends about half a minute on
+that, later ones load the knobs cached in the data directory.  Exits 0 only
+if the run reached DONE with a smaller beam size than it started with.
 """
 
 from __future__ import annotations
@@ -46,22 +49,27 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m tuner.demo", description=__doc__.splitlines()[0])
     parser.add_argument("--knob-file", default="", help="knob file for the daemon (default: build from the model)")
     parser.add_argument("--max-evals", type=int, default=120, help="RCDS evaluation budget (default 120)")
+    parser.add_argument("--n-knobs", type=int, default=8, help="knobs tuned (default 8)")
     parser.add_argument("--seed", type=int, default=3, help="error seed of the simulated ring")
+    parser.add_argument("--data-dir", default="data/demo", help="run archives and cached model knobs")
     args = parser.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="tuner-demo-"))
     ioc_port, daemon_port = _free_port(), _free_port()
-    config = {"daemon": {"knob_file": args.knob_file, "data_dir": str(work / "runs"),
-                         "measure": {"settle_time": 0.05}, "run": {"rcds_max_evals": args.max_evals}}}
+    data_dir = Path(args.data_dir).resolve()
+    config = {"daemon": {"knob_file": args.knob_file, "data_dir": str(data_dir), "measure": {"settle_time": 0.05},
+                         "run": {"rcds_max_evals": args.max_evals, "n_knobs": args.n_knobs}}}
     (work / "demo.yaml").write_text(yaml.safe_dump(config))
     procs: list[subprocess.Popen] = []
     try:
         ioc_log, daemon_log = work / "ioc.log", work / "daemon.log"
         print(f"starting the soft IOC on 127.0.0.1:{ioc_port} (log {ioc_log})", flush=True)
         procs.append(subprocess.Popen([sys.executable, "-m", "iocsim.cli", "--seed", str(args.seed),
-                                       "--settle-time", "0.1", "--rate", "50"], env=_env(ioc_port, [ioc_port]),
+                                       "--settle-time", "0.1", "--rate", "50", "--parent-pid", str(os.getpid())],
+                                      env=_env(ioc_port, [ioc_port]),
                                       stdout=ioc_log.open("w"), stderr=subprocess.STDOUT))
         _wait_for(ioc_log, "iocsim ready", procs[0], 180)
-        print(f"starting the daemon on 127.0.0.1:{daemon_port} (log {daemon_log})", flush=True)
+        print(f"starting the daemon on 127.0.0.1:{daemon_port} (log {daemon_log}; archives in {data_dir})",
+              flush=True)
         procs.append(subprocess.Popen([sys.executable, "-m", "tuner.daemon", "--config", str(work / "demo.yaml")],
                                       env=_env(daemon_port, [ioc_port]), stdout=daemon_log.open("w"),
                                       stderr=subprocess.STDOUT))
@@ -69,6 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         os.environ.update(EPICS_CA_ADDR_LIST=f"127.0.0.1:{daemon_port}", EPICS_CA_AUTO_ADDR_LIST="NO")
         import epics
 
+        print(f"knobs: {epics.caget('TUNER:KNOBSRC', as_string=True, use_monitor=False)}", flush=True)
         epics.caput("TUNER:ALGO", "RCDS", wait=True)
         epics.caput("TUNER:CMD", "START", wait=True)
         print("RCDS run started by writing START to TUNER:CMD", flush=True)
@@ -79,11 +88,17 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {state:8} {epics.caget('TUNER:NEVAL', use_monitor=False):4d} evaluations, best "
                   f"{epics.caget('TUNER:BEST', use_monitor=False):.2f} um", flush=True)
         units = "um"
+        initial = epics.caget("TUNER:INITIAL", use_monitor=False)
+        final = epics.caget("TUNER:FINAL", use_monitor=False)
         print(f"state {state}: {epics.caget('TUNER:MSG', as_string=True, use_monitor=False)}")
-        print(f"initial beam size {epics.caget('TUNER:INITIAL', use_monitor=False):.2f} {units}")
-        print(f"final beam size   {epics.caget('TUNER:FINAL', use_monitor=False):.2f} {units}")
+        print(f"initial beam size {initial:.2f} {units}")
+        print(f"final beam size   {final:.2f} {units} ({100.0 * (1.0 - final / initial):.0f}% smaller)")
         print(f"run archive       {epics.caget('TUNER:ARCHIVE', as_string=True, use_monitor=False)}")
-        return 0 if state == "DONE" else 1
+        run_id = epics.caget("TUNER:RUNID", as_string=True, use_monitor=False)
+        print(f"read it back with: tuner runs --data-dir {data_dir} show {run_id}")
+        if state == "DONE" and not final < initial:
+            print("the run did not reduce the beam size")
+        return 0 if state == "DONE" and final < initial else 1
     finally:
         for proc in reversed(procs):
             proc.terminate()
