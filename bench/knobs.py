@@ -25,7 +25,11 @@ import numpy as np  # noqa: E402
 
 from iocsim.ring import SimulatedRing  # noqa: E402
 from tuner.knobs import KnobSet, build_knobs, eigen_knobs, knob_settings  # noqa: E402
-from tuner.knobs.hessian import full_finite_difference_hessian, gauss_newton_hessian  # noqa: E402
+from tuner.knobs.hessian import (  # noqa: E402
+    finite_difference_hessian,
+    full_finite_difference_hessian,
+    gauss_newton_hessian,
+)
 from tuner.knobs.optics import corrector_phases, count_crests  # noqa: E402
 from tuner.knobs.plots import knob_wave  # noqa: E402
 
@@ -52,6 +56,8 @@ def measure(seed: int, state: str) -> dict:
     np.testing.assert_allclose(full.vectors[:, :8], ks.vectors[:, :8], atol=1e-4 * np.abs(ks.vectors[:, :8]).max())
     turns, strength = knob_wave(ks, 0)
     positive = ks.spectrum[ks.spectrum > 0]
+    kick = np.array([u == "rad" for u in ks.corrector_units])
+    diag = np.diag(ks.hessian)
     return {
         "seed": seed,
         "state": state,
@@ -64,7 +70,58 @@ def measure(seed: int, state: str) -> dict:
         "null_eigenvalues": int(ks.spectrum.size - positive.size),
         "knob1_crests": count_crests(turns, strength),
         "eigenvalues_first8_pm": (ks.eigenvalues[:8] * 1e12).tolist(),
+        "kicker_share_first8_pct": (100 * (ks.scaled_vectors()[kick, :8] ** 2).sum(axis=0)).tolist(),
+        "skew_to_kick_scale_for_equal_mean_curvature": float(np.sqrt(diag[kick].mean() / diag[~kick].mean())),
+        "mean_hessian_diagonal": {"kicker_m_rad_per_rad2": float(diag[kick].mean()),
+                                  "skew_m_rad_per_inv_m2": float(diag[~kick].mean())},
+        "skew_scale_scan": scale_scan(ks),
+        "rule_15pm_full_ring_first8": rule_check(ring, ks, 8),
+        "fd_projected_first5": projected_check(ring, ks, 5),
     }
+
+
+def scale_scan(ks: KnobSet) -> dict:
+    """Kicker share of knobs 1-8 [%] and knob-1 crests for a few skew scales, from the same Hessian."""
+    out = {}
+    for scale in (1e-5, 3e-5, 6e-5, 1e-4):
+        settings = knob_settings({"knobs": {"families": {"skew": {"scale": scale}}}})
+        other = eigen_knobs(ks.hessian, ks.corrector_names, settings, phases=ks.phases)
+        kick = np.array([u == "rad" for u in other.corrector_units])
+        share = 100 * (other.scaled_vectors()[kick, :8] ** 2).sum(axis=0)
+        crests = count_crests(*knob_wave(other, 0))
+        out[f"{scale:g}"] = {"kicker_share_first8_pct": share.tolist(), "knob1_crests": crests}
+    return out
+
+
+def rule_check(ring: SimulatedRing, ks: KnobSet, n: int) -> list[float]:
+    """Quadratic emittance change at +-k15 along each of the first n knobs, over 15 pm (full ring)."""
+    origin = ring.correctors()
+    e0 = ring.vertical_emittance()
+    ratios = []
+    for j in range(n):
+        dx = ks.k15[j] * ks.vectors[:, j]
+        ring.set_correctors(origin + dx)
+        ep = ring.vertical_emittance()
+        ring.set_correctors(origin - dx)
+        ratios.append((0.5 * (ep + ring.vertical_emittance()) - e0) / ks.step_rule.emittance_increase)
+    ring.set_correctors(origin)
+    return ratios
+
+
+def projected_check(ring: SimulatedRing, ks: KnobSet, n: int) -> dict:
+    """Full-ring FD curvature matrix along the first n knobs (steps k15) against diag(eigenvalues)."""
+    out = {}
+    for fraction in (1.0, 0.1):
+        a = fraction * ks.k15[:n]
+        fd = finite_difference_hessian(ring, ks.vectors[:, :n] * a) / np.outer(a, a)
+        gn = np.diag(ks.eigenvalues[:n])
+        values, vectors = np.linalg.eigh(fd)
+        out[f"step_{fraction:g}_k15"] = {
+            "frobenius_rel": float(np.linalg.norm(fd - gn) / np.linalg.norm(gn)),
+            "eigenvalue_ratio_fd_over_gn": (values[::-1] / ks.eigenvalues[:n]).tolist(),
+            "leading_eigenvector_overlap": float(abs(vectors[0, -1])),
+        }
+    return out
 
 
 def full_fd_check(seed: int, state: str) -> dict:

@@ -75,7 +75,8 @@ def test_gauss_newton_matches_finite_differences_on_the_full_ring(ring_knobs, kn
     n = 5
     before = np.array(knobs_ring.correctors())
     amplitude = ring_knobs.k15[:n]
-    fd = finite_difference_hessian(knobs_ring, ring_knobs.vectors[:, :n] * amplitude) / np.outer(amplitude, amplitude)
+    steps = ring_knobs.vectors[:, :n] * amplitude
+    fd = finite_difference_hessian(knobs_ring, steps) / np.outer(amplitude, amplitude)
     np.testing.assert_array_equal(knobs_ring.correctors(), before)
     gn = np.diag(ring_knobs.eigenvalues[:n])
     assert np.linalg.norm(fd - gn) / np.linalg.norm(gn) < 0.02

@@ -160,7 +160,8 @@ def test_load_refuses_bad_files(knobs, tmp_path):
     path = knobs.save(tmp_path / "k.npz")
     meta = json.loads(str(np.load(path)["metadata"]))
     with pytest.raises(KnobFileError, match="format version 2"):
-        KnobSet.load(_rewrite(path, tmp_path / "v.npz", metadata=np.array(json.dumps({**meta, "format_version": 2}))))
+        newer = np.array(json.dumps({**meta, "format_version": 2}))
+        KnobSet.load(_rewrite(path, tmp_path / "v.npz", metadata=newer))
     with pytest.raises(KnobFileError, match="step_sizes"):
         KnobSet.load(_rewrite(path, tmp_path / "s.npz", step_sizes=np.ones(81)))
     with pytest.raises(KnobFileError, match="vectors must have shape"):

@@ -26,7 +26,8 @@ FORMAT_VERSION = 1
 KINDS = ("eigen", "mixed", "identity")
 #: Number of knobs rotated by :meth:`KnobSet.mixed`.
 MIXED_COUNT = 8
-SIGN_CONVENTION = "each knob's largest-magnitude component in the scaled space is positive (first such index on ties)"
+SIGN_CONVENTION = ("each knob's largest-magnitude component in the scaled space is positive "
+                   "(first such index on ties)")
 
 
 class KnobFileError(ValueError):

@@ -21,7 +21,8 @@ def kicker_mask(ks: KnobSet) -> np.ndarray:
 def knob_wave(ks: KnobSet, knob: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """(phase / 2 pi, relative kicker strength) of one knob, sorted by phase; needs stored phases."""
     if ks.phases is None or not np.all(np.isfinite(ks.phases[kicker_mask(ks)])):
-        raise ValueError("this knob set has no betatron phases at the kickers (build it from a ring, not a surrogate)")
+        raise ValueError("this knob set has no betatron phases at the kickers "
+                         "(build it from a ring, not a surrogate)")
     mask = kicker_mask(ks)
     turns = ks.phases[mask] / (2 * np.pi)
     strength = ks.vectors[mask, knob]

@@ -13,9 +13,9 @@ def summary(ks: KnobSet, rows: int | None = None) -> str:
     rows = ks.count if rows is None else max(0, min(rows, ks.count))
     prov = ks.provenance
     kick = kicker_mask(ks)
-    units = sorted(set(ks.corrector_units))
+    unit_of = np.array(ks.corrector_units)
     scaling = ", ".join(
-        f"{u}: {', '.join(f'{s:g}' for s in sorted(set(ks.scales[np.array(ks.corrector_units) == u])))}" for u in units
+        f"{u}: {', '.join(f'{s:g}' for s in sorted(set(ks.scales[unit_of == u])))}" for u in sorted(set(unit_of))
     )
     lines = [
         f"knob set: {ks.kind}, {ks.count} knobs over {len(ks.corrector_names)} correctors "
@@ -28,10 +28,12 @@ def summary(ks: KnobSet, rows: int | None = None) -> str:
     ]
     if ks.spectrum.size and ks.spectrum[0] > 0:
         positive = ks.spectrum[ks.spectrum > 0]
-        lines.append(f"spectrum: {positive.size} non-zero eigenvalues spanning "
-                     f"{np.log10(positive[0] / positive[-1]):.1f} decades, {ks.spectrum.size - positive.size} null")
+        decades = np.log10(positive[0] / positive[-1])
+        lines.append(f"spectrum: {positive.size} non-zero eigenvalues spanning {decades:.1f} decades, "
+                     f"{ks.spectrum.size - positive.size} null")
     lines.append("")
-    lines.append(f"{'knob':>6} {'curvature':>11} {'rel.':>9} {'k15':>9} {'step':>9} {'kick %':>7}  largest component")
+    lines.append(f"{'knob':>6} {'curvature':>11} {'rel.':>9} {'k15':>9} {'step':>9} {'kick %':>7}  "
+                 "largest component")
     lines.append(f"{'':>6} {'[pm/u^2]':>11} {'':>9} {'[u]':>9} {'[u]':>9} {'':>7}")
     scaled = ks.scaled_vectors()
     first = ks.eigenvalues[0]
@@ -41,8 +43,9 @@ def summary(ks: KnobSet, rows: int | None = None) -> str:
         top = int(np.argmax(np.abs(scaled[:, j])))
         rel = ks.eigenvalues[j] / first if np.isfinite(first) and first != 0 else np.nan
         lines.append(
-            f"{ks.labels[j]:>6} {ks.eigenvalues[j] * 1e12:11.4g} {rel:9.3g} {ks.k15[j]:9.3g} {ks.step_sizes[j]:9.3g} "
-            f"{share:7.1f}  {ks.corrector_names[top]} {ks.vectors[top, j]:+.3g} {ks.corrector_units[top]}/u"
+            f"{ks.labels[j]:>6} {ks.eigenvalues[j] * 1e12:11.4g} {rel:9.3g} {ks.k15[j]:9.3g} "
+            f"{ks.step_sizes[j]:9.3g} {share:7.1f}  "
+            f"{ks.corrector_names[top]} {ks.vectors[top, j]:+.3g} {ks.corrector_units[top]}/u"
         )
     return "\n".join(lines)
 
