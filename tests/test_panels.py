@@ -136,3 +136,12 @@ def test_every_panel_pv_exists_with_the_widget_type_and_access(daemon_factory):
     for pv in pvs.values():
         pv.disconnect()
     assert not problems, "\n".join(problems)
+
+
+def test_pv_reference_documents_every_control_pv():
+    from tuner.daemon.control import ControlServer
+    from tuner.daemon.settings import daemon_settings
+
+    server = ControlServer(daemon_settings(None), queue.Queue(), threading.Event(), lambda path: 0)
+    text = (ROOT / "docs" / "pvs.md").read_text()
+    assert [name for name in server.pvdb if f"`{name}`" not in text] == []
