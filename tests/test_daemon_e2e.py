@@ -55,6 +55,24 @@ def ca(ca_ports):
     operator.sim("CLEAR_FAULTS", "CLEAR")
 
 
+# First in the file: the slowest test (model build) starts early on one worker.
+def test_knobs_built_from_the_model_without_a_knob_file_then_cached(daemon_factory, ca, tmp_path):
+    model = {"seed": 1000, "state": "uncorrected", "count": 8}
+    daemon = daemon_factory(knob_file="", model=model, ready_timeout=240, rcds_max_evals=40)
+    for text in (ca.tuner("MSG"), ca.tuner("KNOBSRC")):
+        assert "no knob file configured" in text and "seed 1000, state uncorrected" in text and "built now" in text
+    assert "building knobs from the model lattice seed 1000" in daemon.log.read_text()
+    [cached] = (tmp_path / "runs" / "model-knobs").glob("model-s1000-uncorrected-*.npz")
+    ca.put("CMD", "START")
+    assert ca.wait_state("DONE") == "DONE"
+    assert float(ca.tuner("BEST", as_string=False)) < 0.9 * float(ca.tuner("INITIAL", as_string=False))
+    daemon.stop()
+    mtime = cached.stat().st_mtime_ns
+    daemon.start(timeout=60)
+    assert "loaded from the cache" in ca.tuner("KNOBSRC") and str(cached) in ca.tuner("KNOBSRC")
+    assert cached.stat().st_mtime_ns == mtime
+
+
 def test_rcds_run_reduces_beam_size_and_applies_best(daemon_factory, ca):
     daemon_factory()
     assert ca.tuner("STATE") == "IDLE"
@@ -191,19 +209,3 @@ def test_sigkill_mid_run_then_restart_finds_run_and_restores(daemon_factory, ca,
     assert np.allclose(ca.setpoints(), before, atol=1e-9)
     assert unfinished_runs(tmp_path / "runs") == []
 
-
-def test_knobs_built_from_the_model_without_a_knob_file_then_cached(daemon_factory, ca, tmp_path):
-    model = {"seed": 1000, "state": "corrected", "count": 8}
-    daemon = daemon_factory(knob_file="", model=model, ready_timeout=240, rcds_max_evals=40)
-    for text in (ca.tuner("MSG"), ca.tuner("KNOBSRC")):
-        assert "no knob file configured" in text and "seed 1000, state corrected" in text and "built now" in text
-    assert "building knobs from the model lattice seed 1000" in daemon.log.read_text()
-    [cached] = (tmp_path / "runs" / "model-knobs").glob("model-s1000-corrected-*.npz")
-    ca.put("CMD", "START")
-    assert ca.wait_state("DONE") == "DONE"
-    assert float(ca.tuner("BEST", as_string=False)) < 0.9 * float(ca.tuner("INITIAL", as_string=False))
-    daemon.stop()
-    mtime = cached.stat().st_mtime_ns
-    daemon.start(timeout=60)
-    assert "loaded from the cache" in ca.tuner("KNOBSRC") and str(cached) in ca.tuner("KNOBSRC")
-    assert cached.stat().st_mtime_ns == mtime
