@@ -124,7 +124,9 @@ class Runner:
         self.machine.close()
 
     def _prepare(self) -> None:
-        self._say("loading knobs")
+        self._say(f"loading knobs from {self.settings['knob_file']}" if self.settings["knob_file"] else
+                  "no knob file configured: loading the knobs built from the model lattice, or building them "
+                  "(the first build takes a minute)")
         self.knobs, description = self.load_knobs()
         self._say(description)
         log.info(description)
