@@ -171,8 +171,12 @@ def report(summaries: dict[str, dict[str, Any]], facts: dict[str, Any]) -> str:
     if len(summaries) == 2:
         u, c = (summaries[k]["improvement_share"].get("8") for k in ("uncorrected", "corrected"))
         if u is not None and c is not None:
-            lines.append(f"* Contrast: {u:.0%} (uncorrected) against {c:.0%} (corrected); the paper says the "
-                         f"corrected case is less stark, which {'agrees' if c < u else 'differs'} here.")
+            verdict = "agrees" if c < u - 0.02 else "is not seen (no clear difference or the reverse)"
+            lines.append(f"* Contrast: {u:.0%} (uncorrected) against {c:.0%} (corrected); the paper's less stark "
+                         f"corrected case {verdict} here.")
+        b_u, b_c = (summaries[k]["mean_m"][0] * 1e6 for k in ("uncorrected", "corrected"))
+        lines.append(f"* Start: mean {b_u:.2f} um uncorrected, {b_c:.2f} um corrected; the correction is expected "
+                     f"to start smaller{'' if b_c < b_u else ', which it does not here (iocsim LM correction)'}.")
     lines += ["", ("Differences in kind: our ring is a CESR-like model (50 cells, errors from physics-notes, not "
               "CESR's tolerance table), the knobs come from one other misaligned lattice, and the one-dimensional "
               "searches are noiseless and bounded (see `studies.knob_count` in config/cesr.yaml)."), ""]
