@@ -7,6 +7,7 @@ ring:
     circumference_m: 768.0
     n_cells: 50               # FODO cells, one sector dipole each
     dipole_length_m: 6.16     # sets rho = 49 m, hence the energy spread
+    dipole_gradient_per_m2: 1.0e-3   # a weak focusing gradient: J_x < 1 raises eps_x
     quad_length_m: 0.6
     sext_length_m: 0.25
     tunes: [11.29, 8.79]      # fitted with the QF/QD families
@@ -23,17 +24,17 @@ ring:
   errors:
     # rms values of Gaussian errors, truncated (redrawn) beyond truncation_sigma
     truncation_sigma: 2.5
-    quad_offset_m: [150.0e-6, 150.0e-6]   # [x, y]
-    quad_roll_rad: 150.0e-6
+    quad_offset_m: [200.0e-6, 200.0e-6]   # [x, y]
+    quad_roll_rad: 200.0e-6
     quad_strength_rel: 1.0e-3
-    sext_offset_m: [150.0e-6, 250.0e-6]
-    sext_roll_rad: 150.0e-6
+    sext_offset_m: [200.0e-6, 300.0e-6]
+    sext_roll_rad: 200.0e-6
     sext_strength_rel: 1.0e-3
-    dipole_roll_rad: 100.0e-6
+    dipole_roll_rad: 150.0e-6
     dipole_strength_rel: 2.0e-4
     bpm_offset_m: [100.0e-6, 100.0e-6]
     bpm_gain_rel: 0.01
-    bpm_roll_rad: 5.0e-4
+    bpm_roll_rad: 2.0e-4                  # after beam-based calibration
     bpm_resolution_m: 2.0e-6              # one reading
   orbit_correction:
     iterations: 4
@@ -42,8 +43,8 @@ ring:
   coupling_correction:
     iterations: 3
     rf_shift_hz: 500.0         # dispersion measurement
-    coupling_kick_rad: 100.0e-6
-    measurement_averages: 16   # BPM readings averaged per orbit
+    coupling_noise: 5.0e-3     # phase-resolved local coupling, rms per value
+    measurement_averages: 4    # BPM readings averaged per orbit
     weight_orbit_m: 50.0e-6    # weight of the vertical orbit in the fit
     lm_damping: 1.0e-3
   surrogate:
@@ -116,20 +117,6 @@ daemon:
   # Beam-size averaging: n_readings, mean of those within window [um] of the minimum, min_good needed.
   measure: {settle_time: 0.5, n_readings: 10, window: 4.0, min_good: 5, max_retries: 3}
   run: {algorithm: RCDS, n_knobs: 8, on_finish: best, on_abort: restore}
-studies:
-  # Paper simulation studies (docs/studies.md).  Results go to out_dir/<study>/; trials are cached there.
-  out_dir: data/studies
-  seed: 2024              # study seed: per-trial generators from SeedSequence(seed, spawn_key=(lattice,))
-  model_seed: 10000       # knobs come from this separate model lattice
-  # Figs. 3/4: 1-D searches along knob j within +-min(half_width_k15 * k15_j, max_half_width) [knob units].
-  knob_count: {lattices: 20, first_lattice: 1, states: [uncorrected, corrected],
-               half_width_k15: 3.0, max_half_width: 10.0, xatol: 1.0e-3}
-  # Tables II/III: every gene within +-half_width scaled units times the range factor (paper: 179 lattices).
-  ga_genes: {lattices: 20, first_lattice: 1, state: uncorrected,
-             gene_sets: [knobs8, mixed8, knobs16, knobs81, magnets81],
-             half_width: 3.0, ranges: {narrow: 1.0, wide: 10.0}, population: 30, generations: 30, noise: true}
-  # flag: lift the surrogate's limits and flag trials beyond them; relinearise: re-linearise there (slow).
-  surrogate: {validity: flag}
 studies:
   # Paper simulation studies (docs/studies.md).  Results go to out_dir/<study>/; trials are cached there.
   out_dir: data/studies

@@ -7,8 +7,9 @@ vertical kickers and 24 skew quadrupoles, while keeping the vertical orbit:
 * vertical dispersion from the orbit change for an RF frequency shift of
   ``+-rf_shift_hz`` (energy change ``delta`` read from the orbit), read by the
   BPMs with their offsets, gains, rolls and noise;
-* coupling as the vertical orbit response to two horizontal correctors about
-  90 degrees apart in horizontal phase, kicked by ``+-coupling_kick_rad``;
+* local coupling at each BPM, as phase-resolved (turn-by-turn) BPM data give
+  it: the amplitude of each betatron mode in the other plane, seen through
+  the BPM gains and rolls, with noise ``coupling_noise``;
 * the vertical orbit itself.
 
 Each observable is weighted by its expected measurement noise.  The response
@@ -21,15 +22,14 @@ by BPM resolution and calibration, as on the real machine.
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
-import os
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .cache import cached
 from .config import check_keys
+from .envelope import gauge_fixed_amatrix
 
 if TYPE_CHECKING:
     from .ring import SimulatedRing
@@ -38,8 +38,8 @@ if TYPE_CHECKING:
 COUPLING_DEFAULTS: dict[str, Any] = {
     "iterations": 3,
     "rf_shift_hz": 500.0,
-    "coupling_kick_rad": 100e-6,
-    "measurement_averages": 16,
+    "coupling_noise": 5e-3,
+    "measurement_averages": 4,
     "weight_orbit_m": 50e-6,
     "lm_damping": 1e-3,
 }
@@ -50,78 +50,67 @@ def coupling_parameters(section: dict[str, Any] | None) -> dict[str, Any]:
     return check_keys(section or {}, COUPLING_DEFAULTS, "ring.coupling_correction")
 
 
-def _hcor_pair(ring: SimulatedRing) -> tuple[int, int]:
-    """Two horizontal correctors about 90 degrees apart in horizontal phase."""
-    import at
+def _local_coupling(mats: np.ndarray, bpms: np.ndarray, read: Any) -> np.ndarray:
+    """Phase-resolved coupling seen by the BPMs: (n, 4) dimensionless.
 
-    hc = ring.layout.hcors
-    _, _, ld = at.get_optics(ring.design, refpts=hc)
-    phase = ld.mu[:, 0] - ld.mu[0, 0]
-    second = int(np.argmin(np.abs(np.mod(phase, 2 * np.pi) - np.pi / 2)))
-    return int(hc[0]), int(hc[second])
+    At each BPM the normal-mode matrix is ``A_b = M_b A_0``; the BPMs see its x
+    and y rows through their gains and rolls.  With each mode's phase fixed
+    locally (x-mode x-row and y-mode y-row real), the y-mode amplitude in x
+    over the y-mode amplitude in y, and the x-mode amplitude in y over that
+    in x, are the two complex coupling coefficients (like Cbar_12, Cbar_22).
+    """
+    a0, _ = gauge_fixed_amatrix(mats[-1])
+    rows = (mats[bpms] @ a0)[:, [0, 2], :4]  # (n, 2, 4): x and y rows of the betatron modes
+    c, s = np.cos(read.roll), np.sin(read.roll)
+    seen = np.empty_like(rows)
+    seen[:, 0] = read.gain[:, :1] * (c[:, None] * rows[:, 0] + s[:, None] * rows[:, 1])
+    seen[:, 1] = read.gain[:, 1:] * (-s[:, None] * rows[:, 0] + c[:, None] * rows[:, 1])
+    phx = np.arctan2(seen[:, 0, 1], seen[:, 0, 0])
+    phy = np.arctan2(seen[:, 1, 3], seen[:, 1, 2])
+
+    def rotate(v: np.ndarray, ph: np.ndarray) -> np.ndarray:
+        return np.stack([v[:, 0] * np.cos(ph) + v[:, 1] * np.sin(ph), -v[:, 0] * np.sin(ph) + v[:, 1] * np.cos(ph)], 1)
+
+    y_in_x = rotate(seen[:, 0, 2:4], phy) / np.hypot(seen[:, 1, 2], seen[:, 1, 3])[:, None]
+    x_in_y = rotate(seen[:, 1, 0:2], phx) / np.hypot(seen[:, 0, 0], seen[:, 0, 1])[:, None]
+    return np.concatenate([y_in_x, x_in_y], axis=1)
 
 
-def _observe(ring: SimulatedRing, p: dict[str, Any], hcors: tuple[int, int], rng: np.random.Generator | None) -> np.ndarray:
-    """Measured (dispersion, coupling 1, coupling 2, orbit) at the BPMs, noise-weighted, stacked."""
+def _observe(ring: SimulatedRing, p: dict[str, Any], rng: np.random.Generator | None) -> np.ndarray:
+    """Measured (dispersion, local coupling, orbit) at the BPMs, noise-weighted, stacked."""
     solver, lay, bpms = ring._solver, ring.layout, ring.errors.bpms
     res = bpms.resolution / np.sqrt(p["measurement_averages"])
 
-    def read(df: float = 0.0) -> tuple[np.ndarray, float]:
-        orbit0, orbits, _ = solver.solve(ring._orbit0, df=df)
-        xy = orbits[lay.bpms][:, [0, 2]]
-        noisy = bpms.read(xy, None) + (rng.normal(0.0, res, xy.shape) if rng is not None else 0.0)
-        return noisy[:, 1], float(orbit0[4])
+    def noise(shape: tuple[int, ...], sigma: float) -> np.ndarray | float:
+        return rng.normal(0.0, sigma, shape) if rng is not None else 0.0
 
-    y0, _ = read()
-    yp, dp = read(p["rf_shift_hz"])
-    ym, dm = read(-p["rf_shift_hz"])
+    def read(df: float = 0.0) -> tuple[np.ndarray, float, np.ndarray]:
+        orbit0, orbits, mats = solver.solve(ring._orbit0, df=df)
+        xy = orbits[lay.bpms][:, [0, 2]]
+        return bpms.read(xy, None)[:, 1] + noise((len(xy),), res), float(orbit0[4]), mats
+
+    y0, _, mats = read()
+    yp, dp, _ = read(p["rf_shift_hz"])
+    ym, dm, _ = read(-p["rf_shift_hz"])
     eta = (yp - ym) / (dp - dm)
-    coupling = []
-    for i in hcors:
-        kick = ring.lattice[i].KickAngle
-        base = kick[0]
-        try:
-            kick[0] = base + p["coupling_kick_rad"]
-            yk, _ = read()
-            kick[0] = base - p["coupling_kick_rad"]
-            yl, _ = read()
-        finally:
-            kick[0] = base
-        coupling.append((yk - yl) / (2 * p["coupling_kick_rad"]))
+    sigma_c = p["coupling_noise"]
+    coupling = _local_coupling(mats, lay.bpms, bpms) + noise((len(lay.bpms), 4), sigma_c)
     ring._env = None
     sigma_eta = np.sqrt(2) * res / abs(dp - dm)
-    sigma_c = np.sqrt(2) * res / (2 * p["coupling_kick_rad"])
-    return np.concatenate([eta / sigma_eta, coupling[0] / sigma_c, coupling[1] / sigma_c, y0 / p["weight_orbit_m"]])
-
-
-def _cache_dir() -> Path:
-    return Path(os.environ.get("TUNER_CACHE_DIR") or Path.home() / ".cache" / "tuner")
+    return np.concatenate([eta / sigma_eta, coupling.ravel() / sigma_c, y0 / p["weight_orbit_m"]])
 
 
 @functools.lru_cache(maxsize=2)
 def _model_response(ring_json: str) -> np.ndarray:
     """Response of the weighted observables to the 81 correctors in the ideal model.
 
-    It takes a minute to compute, so it is kept on disk (``TUNER_CACHE_DIR``,
-    default ``~/.cache/tuner``) under a hash of the configuration and code version.
+    It takes a minute to compute, so it is kept in the on-disk cache under the
+    configuration and a fingerprint of the design magnets.
     """
-    from . import __version__
+    from .ring import design_fingerprint
 
-    key = hashlib.sha256(f"{__version__}|{ring_json}".encode()).hexdigest()[:16]
-    path = _cache_dir() / f"lm_response_{key}.npy"
-    try:
-        return np.load(path)
-    except (OSError, ValueError):
-        pass
-    jac = _compute_model_response(ring_json)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp.npy")
-        np.save(tmp, jac)
-        os.replace(tmp, path)
-    except OSError:
-        pass
-    return jac
+    fingerprint = design_fingerprint(json.dumps(json.loads(ring_json)["lattice"], sort_keys=True))
+    return cached("lm_response", f"{fingerprint}|{ring_json}", lambda: _compute_model_response(ring_json))
 
 
 def _compute_model_response(ring_json: str) -> np.ndarray:
@@ -130,16 +119,15 @@ def _compute_model_response(ring_json: str) -> np.ndarray:
     ring_section = json.loads(ring_json)
     model = SimulatedRing(0, "ideal", config={"ring": ring_section})
     p = coupling_parameters(ring_section.get("coupling_correction"))
-    hcors = _hcor_pair(model)
     x = model.correctors()
-    o0 = _observe(model, p, hcors, None)
+    o0 = _observe(model, p, None)
     steps = np.where(np.arange(len(x)) < len(model.kicker_names), 2e-5, 2e-4)
     jac = np.empty((len(o0), len(x)))
     for j, h in enumerate(steps):
         xp = x.copy()
         xp[j] += h
         model.set_correctors(xp)
-        jac[:, j] = (_observe(model, p, hcors, None) - o0) / h
+        jac[:, j] = (_observe(model, p, None) - o0) / h
     return jac
 
 
@@ -150,13 +138,12 @@ def correct_coupling_and_dispersion(ring: SimulatedRing, rng: np.random.Generato
     model it implies gives the response matrix).
     """
     p = coupling_parameters(ring_section.get("coupling_correction"))
-    hcors = _hcor_pair(ring)
     x = ring.correctors()
     jac = _model_response(json.dumps(ring_section, sort_keys=True))
     scale = np.linalg.norm(jac, axis=0)
     jn = jac / scale
     lhs = jn.T @ jn + p["lm_damping"] * np.eye(len(x)) * np.trace(jn.T @ jn) / len(x)
     for _ in range(p["iterations"]):
-        measured = _observe(ring, p, hcors, rng)
+        measured = _observe(ring, p, rng)
         x = x - np.linalg.solve(lhs, jn.T @ measured) / scale
         ring.set_correctors(x)

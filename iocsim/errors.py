@@ -21,17 +21,17 @@ from .lattice import RingLayout
 #: Defaults of the ``ring.errors`` section: rms values before truncation.
 ERROR_DEFAULTS: dict[str, Any] = {
     "truncation_sigma": 2.5,
-    "quad_offset_m": [150e-6, 150e-6],
-    "quad_roll_rad": 150e-6,
+    "quad_offset_m": [200e-6, 200e-6],
+    "quad_roll_rad": 200e-6,
     "quad_strength_rel": 1e-3,
-    "sext_offset_m": [150e-6, 250e-6],
-    "sext_roll_rad": 150e-6,
+    "sext_offset_m": [200e-6, 300e-6],
+    "sext_roll_rad": 200e-6,
     "sext_strength_rel": 1e-3,
-    "dipole_roll_rad": 100e-6,
+    "dipole_roll_rad": 150e-6,
     "dipole_strength_rel": 2e-4,
     "bpm_offset_m": [100e-6, 100e-6],
     "bpm_gain_rel": 0.01,
-    "bpm_roll_rad": 5e-4,
+    "bpm_roll_rad": 2e-4,
     "bpm_resolution_m": 2e-6,
 }
 

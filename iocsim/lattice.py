@@ -34,6 +34,7 @@ LATTICE_DEFAULTS: dict[str, Any] = {
     "circumference_m": 768.0,
     "n_cells": 50,
     "dipole_length_m": 6.16,
+    "dipole_gradient_per_m2": 1.0e-3,
     "quad_length_m": 0.6,
     "sext_length_m": 0.25,
     "tunes": [11.29, 8.79],
@@ -98,6 +99,7 @@ def _cell(
     lcell = p["circumference_m"] / n
     lq, ls, lb = p["quad_length_m"], p["sext_length_m"], p["dipole_length_m"]
     theta = 2 * np.pi / n
+    kb = p["dipole_gradient_per_m2"]
     c = f"{i + 1:02d}"
     els: list[at.Element] = [at.Quadrupole(f"QF{c}", lq, kf), at.Drift("D", 0.25), at.Sextupole(f"SF{c}", ls, 0.0)]
     els += [at.Drift("D", 0.1), at.Monitor("BPM"), at.Corrector(f"HCOR{c}", 0.0, [0.0, 0.0])]
@@ -107,12 +109,12 @@ def _cell(
     if vbsm:
         f = p["vbsm_fraction"]
         els += [
-            at.Dipole(f"B{c}", lb * f, theta * f, EntranceAngle=0.0, ExitAngle=0.0),
+            at.Dipole(f"B{c}", lb * f, theta * f, kb, EntranceAngle=0.0, ExitAngle=0.0),
             at.Marker("VBSM"),
-            at.Dipole(f"B{c}", lb * (1 - f), theta * (1 - f), EntranceAngle=0.0, ExitAngle=0.0),
+            at.Dipole(f"B{c}", lb * (1 - f), theta * (1 - f), kb, EntranceAngle=0.0, ExitAngle=0.0),
         ]
     else:
-        els.append(at.Dipole(f"B{c}", lb, theta, EntranceAngle=0.0, ExitAngle=0.0))
+        els.append(at.Dipole(f"B{c}", lb, theta, kb, EntranceAngle=0.0, ExitAngle=0.0))
     els += [at.Drift("D", 0.17), at.Quadrupole(f"QD{c}", lq, kd), at.Drift("D", 0.25)]
     els += [at.Sextupole(f"SD{c}", ls, 0.0), at.Drift("D", 0.1), at.Monitor("BPM")]
     els += [at.Corrector("VKICK", 0.0, [0.0, 0.0]), at.Drift("D", 0.15)]
@@ -140,18 +142,19 @@ def _number(ring: at.Lattice) -> None:
             e.FamName = f"{e.FamName}{count[e.FamName]:0{width[e.FamName]}d}"
 
 
-def _tunes_and_betas(m44: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Fractional tunes and betas at the start from an uncoupled 4x4 one-turn matrix."""
-    tunes, betas = np.empty(2), np.empty(2)
+def _one_turn_twiss(m44: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fractional tunes, betas and alphas at the start from an uncoupled 4x4 one-turn matrix."""
+    tunes, betas, alphas = np.empty(2), np.empty(2), np.empty(2)
     for p, s in enumerate((slice(0, 2), slice(2, 4))):
         m = m44[s, s]
         cos_mu = 0.5 * np.trace(m)
         if abs(cos_mu) >= 1:
-            return np.full(2, np.nan), np.full(2, np.nan)
+            return np.full(2, np.nan), np.full(2, np.nan), np.full(2, np.nan)
         sin_mu = np.sign(m[0, 1]) * np.sqrt(1 - cos_mu**2)
         tunes[p] = np.mod(np.arctan2(sin_mu, cos_mu) / (2 * np.pi), 1.0)
         betas[p] = m[0, 1] / sin_mu
-    return tunes, betas
+        alphas[p] = (m[0, 0] - m[1, 1]) / (2 * sin_mu)
+    return tunes, betas, alphas
 
 
 def build_design_lattice(section: dict[str, Any] | None = None) -> at.Lattice:
@@ -181,15 +184,29 @@ def build_design_lattice(section: dict[str, Any] | None = None) -> at.Lattice:
     return ring
 
 
+def _local_quads(p: dict[str, Any]) -> tuple[set[str], set[int]]:
+    """Names of the eight matching quadrupoles around the VBSM, and the cells they occupy."""
+    vc, n = p["vbsm_cell"], p["n_cells"]
+    cells = [(vc - 1 + d) % n + 1 for d in (-2, -1, 0, 1, 2)]
+    names = {f"QD{cells[0]:02d}", f"QF{cells[1]:02d}", f"QD{cells[1]:02d}", f"QF{cells[2]:02d}",
+             f"QD{cells[2]:02d}", f"QF{cells[3]:02d}", f"QD{cells[3]:02d}", f"QF{cells[4]:02d}"}
+    return names, set(cells)
+
+
 def _match(ring: at.Lattice, p: dict[str, Any]) -> None:
-    """Fit the tunes and the VBSM betas (families plus four local quads)."""
-    vc = p["vbsm_cell"]
-    n = p["n_cells"]
-    local_names = {f"QF{vc:02d}", f"QD{vc:02d}", f"QF{vc % n + 1:02d}", f"QD{(vc - 2) % n + 1:02d}"}
-    qf = [i for i, e in enumerate(ring) if e.FamName.startswith("QF") and e.FamName not in local_names]
-    qd = [i for i, e in enumerate(ring) if e.FamName.startswith("QD") and e.FamName not in local_names]
-    loc = sorted(i for i, e in enumerate(ring) if e.FamName in local_names)
-    k0 = np.array([ring[qf[0]].K, ring[qd[0]].K] + [ring[i].K for i in loc])
+    """Fit the tunes, the VBSM betas and a periodic optics outside the VBSM section.
+
+    Variables: the QF and QD family strengths and eight individually powered
+    quadrupoles around the source point.  Constraints: the fractional tunes,
+    beta_x and beta_y at the VBSM, and equal betas at the like BPMs of every
+    cell outside the matched section (no beta-beat leaks into the arcs).
+    """
+    names, cells = _local_quads(p)
+    qf = [i for i, e in enumerate(ring) if e.FamName.startswith("QF") and e.FamName not in names]
+    qd = [i for i, e in enumerate(ring) if e.FamName.startswith("QD") and e.FamName not in names]
+    loc = sorted(i for i, e in enumerate(ring) if e.FamName in names)
+    cell_of = _cell_index(ring)
+    bpms = [i for i, e in enumerate(ring) if e.FamName.startswith("BPM") and cell_of[i] not in cells]
     target = np.array(list(np.mod(p["tunes"], 1.0)) + list(p["vbsm_beta_m"]))
     int_tunes = np.floor(p["tunes"])
 
@@ -201,13 +218,23 @@ def _match(ring: at.Lattice, p: dict[str, Any]) -> None:
         for i, kk in zip(loc, k[2:]):
             ring[i].K = kk
 
+    # start from families that give the tunes' phase advance per regular cell
+    kfd = _cell_families(p)
+    apply(np.concatenate([kfd, [kfd[0] if ring[i].FamName.startswith("QF") else kfd[1] for i in loc]]))
+    k0 = np.array([ring[qf[0]].K, ring[qd[0]].K] + [ring[i].K for i in loc])
+
     def resid(k: np.ndarray) -> np.ndarray:
         apply(k)
-        m44, _ = at.find_m44(ring)
-        tune, beta = _tunes_and_betas(m44)
+        m44, ms = at.find_m44(ring, refpts=bpms)
+        tune, beta, alpha = _one_turn_twiss(m44)
+        n_res = 4 + 4 * len(bpms) // 2 + len(loc)
         if not np.all(np.isfinite(beta)):
-            return np.full(8, 1e3)
-        return np.concatenate([(tune - target[:2]) * 1e3, (beta - target[2:]) / target[2:], (k[2:] - k0[2:]) * 0.3])
+            return np.full(n_res, 1e3)
+        betas = _propagate_beta(ms, beta, alpha)
+        beat = [betas[kind_rows, plane] / betas[kind_rows, plane].mean() - 1
+                for kind_rows in (slice(0, None, 2), slice(1, None, 2)) for plane in (0, 1)]
+        return np.concatenate([(tune - target[:2]) * 1e3, (beta - target[2:]) / target[2:] * 10, *beat,
+                               (k[2:] - k0[2:]) * 0.01])
 
     sol = least_squares(resid, k0, x_scale=0.05, xtol=1e-10, ftol=1e-10)
     apply(sol.x)
@@ -215,6 +242,41 @@ def _match(ring: at.Lattice, p: dict[str, Any]) -> None:
     total = ld.mu[-1] / (2 * np.pi)
     if not np.allclose(np.floor(total[:2]), int_tunes):
         raise RuntimeError(f"lattice match landed on integer tunes {np.floor(total[:2])}, wanted {int_tunes}")
+
+
+def _cell_families(p: dict[str, Any]) -> np.ndarray:
+    """QF/QD strengths giving a regular cell the phase advances tunes / n_cells."""
+    mu = 2 * np.pi * np.asarray(p["tunes"]) / p["n_cells"]
+
+    def resid(k: np.ndarray) -> np.ndarray:
+        cell = at.Lattice(_cell(0, p, k[0], k[1], vbsm=False, undulator=False, extra_vkick=False, skew=False),
+                          energy=p["energy_ev"])
+        m44, _ = at.find_m44(cell)
+        return np.array([0.5 * np.trace(m44[:2, :2]), 0.5 * np.trace(m44[2:, 2:])]) - np.cos(mu)
+
+    return least_squares(resid, [0.28, -0.24], x_scale=0.01, xtol=1e-12).x
+
+
+def _cell_index(ring: at.Lattice) -> list[int]:
+    """Cell number (1-based, from the QF names) of every element."""
+    out, cell = [], int(next(e.FamName[2:] for e in ring if e.FamName.startswith("QF")))
+    for e in ring:
+        if e.FamName.startswith("QF"):
+            cell = int(e.FamName[2:])
+        out.append(cell)
+    # elements before the first QF (the ring starts mid-cell at the VBSM) belong to the previous cell
+    first_qf = next(i for i, e in enumerate(ring) if e.FamName.startswith("QF"))
+    prev = int(ring[first_qf].FamName[2:]) - 1 or max(out)
+    return [prev if i < first_qf else c for i, c in enumerate(out)]
+
+
+def _propagate_beta(ms: np.ndarray, beta0: np.ndarray, alpha0: np.ndarray) -> np.ndarray:
+    """Betas (n, 2) at the refpts of transfer matrices ``ms`` from Twiss (beta0, alpha0) at the start."""
+    out = np.empty((len(ms), 2))
+    for plane in (0, 1):
+        m11, m12 = ms[:, 2 * plane, 2 * plane], ms[:, 2 * plane, 2 * plane + 1]
+        out[:, plane] = ((m11 * beta0[plane] - m12 * alpha0[plane]) ** 2 + m12**2) / beta0[plane]
+    return out
 
 
 def _fit_chromaticity(ring: at.Lattice, target: list[float]) -> None:

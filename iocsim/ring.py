@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import hashlib
 import json
 from collections.abc import Mapping
 from pathlib import Path
@@ -20,6 +21,7 @@ from typing import Any
 import at
 import numpy as np
 
+from .cache import cached
 from .config import check_keys, load_config
 from .envelope import Envelope, OrbitSolver, equilibrium, orbit_along, quantum_floor, radiating_elements
 from .coupling_correction import correct_coupling_and_dispersion, coupling_parameters
@@ -41,11 +43,22 @@ _RING_SECTIONS: dict[str, Any] = {
 @functools.lru_cache(maxsize=4)
 def _design(lattice_json: str) -> tuple[at.Lattice, tuple[np.ndarray, np.ndarray], tuple[float, float]]:
     """Design lattice (4D), its orbit response matrices and quantum floor, cached per process."""
-    ring4 = build_design_lattice(json.loads(lattice_json))
+    ring4 = cached("design_lattice", lattice_json, lambda: build_design_lattice(json.loads(lattice_json)))
     lay = RingLayout.of(ring4)
     bpm_all = np.concatenate([lay.bpms, lay.undulator_bpms])
     rmat = response_matrices(ring4, bpm_all, lay.hcors, lay.vkicks)
     return ring4, rmat, quantum_floor(ring4)
+
+
+def design_fingerprint(lattice_json: str) -> str:
+    """A hash of every design magnet strength (keys caches of results derived from the design)."""
+    ring4 = _design(lattice_json)[0]
+    digest = hashlib.sha256()
+    for e in ring4:
+        for attr in ("Length", "PolynomB", "PolynomA", "BendingAngle"):
+            if hasattr(e, attr):
+                digest.update(np.asarray(getattr(e, attr), dtype=float).tobytes())
+    return digest.hexdigest()[:16]
 
 
 class SimulatedRing:

@@ -1,0 +1,122 @@
+"""Benchmark: speed and accuracy of the simulated ring's physics.
+
+Measured in one run on one machine (figures vary ~30% with load):
+
+* ``full_eval_ms``: median ms of one full evaluation (set the 81 correctors,
+  6D closed orbit, equilibrium envelope, vertical emittance and beam size);
+* ``ohmi_eval_ms``: the same through pyAT's ``at.ohmi_envelope`` (with its own
+  ``find_orbit6``), and ``speedup_vs_ohmi`` = ohmi / full;
+* ``surrogate_eval_us``: median us of one surrogate evaluation (set, emittance,
+  beam size), ``surrogate_speedup`` = full / surrogate;
+* ``surrogate_build_s``: time to build the surrogate from the full model;
+* ``surrogate_rel_error``: max and median relative error of the surrogate's
+  vertical emittance and beam size over random corrector changes drawn
+  uniformly within +-(kick, skew) for each range in ``ranges``.
+
+Run: ``.venv/bin/python bench/ring.py [--seed 1] [--repeats 40]``.  Prints the
+JSON and writes ``bench/results/ring.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import at  # noqa: E402
+import numpy as np  # noqa: E402
+
+from iocsim.ring import SimulatedRing  # noqa: E402
+
+
+def _median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--repeats", type=int, default=40)
+    args = parser.parse_args(argv)
+
+    ring = SimulatedRing(args.seed)
+    x0 = ring.correctors()
+    rng = np.random.default_rng(0)
+    changes = [np.r_[rng.normal(0, 1e-6, 57), rng.normal(0, 1e-5, 24)] for _ in range(args.repeats)]
+    it = iter(range(10**9))
+
+    def full() -> None:
+        ring.set_correctors(x0 + changes[next(it) % len(changes)])
+        ring.vertical_emittance()
+        ring.beam_size()
+
+    def ohmi() -> None:
+        ring.set_correctors(x0 + changes[next(it) % len(changes)])
+        at.ohmi_envelope(ring.lattice)
+
+    full()
+    full_s = _median_time(full, args.repeats)
+    ohmi_s = _median_time(ohmi, max(args.repeats // 2, 5))
+    ring.set_correctors(x0)
+
+    t0 = time.perf_counter()
+    sur = ring.surrogate()
+    build_s = time.perf_counter() - t0
+
+    def fast() -> None:
+        sur.set_correctors(x0 + changes[next(it) % len(changes)])
+        sur.vertical_emittance()
+        sur.beam_size()
+
+    for _ in range(100):
+        fast()
+    sur_s = _median_time(fast, 2000)
+
+    errors = {}
+    for kick, skew in ((5e-6, 5e-5), (20e-6, 2e-4), (50e-6, 5e-4)):
+        e_emit, e_size = [], []
+        for _ in range(10):
+            x = x0 + np.r_[rng.uniform(-kick, kick, 57), rng.uniform(-skew, skew, 24)]
+            ring.set_correctors(x)
+            sur.set_correctors(x)
+            e_emit.append(abs(sur.vertical_emittance() / ring.vertical_emittance() - 1))
+            e_size.append(abs(sur.beam_size() / ring.beam_size() - 1))
+        errors[f"{kick:.0e}rad_{skew:.0e}per_m"] = {
+            "emittance_max": float(np.max(e_emit)), "emittance_median": float(np.median(e_emit)),
+            "beam_size_max": float(np.max(e_size)), "beam_size_median": float(np.median(e_size)),
+        }
+    ring.set_correctors(x0)
+
+    result = {
+        "seed": args.seed,
+        "full_eval_ms": full_s * 1e3,
+        "ohmi_eval_ms": ohmi_s * 1e3,
+        "speedup_vs_ohmi": ohmi_s / full_s,
+        "surrogate_eval_us": sur_s * 1e6,
+        "surrogate_speedup": full_s / sur_s,
+        "surrogate_build_s": build_s,
+        "surrogate_rel_error": errors,
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "load": os.getloadavg()},
+    }
+    out = Path(__file__).resolve().parent / "results" / "ring.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps(result, indent=2))
+    print(json.dumps(result, indent=2))
+    return result
+
+
+if __name__ == "__main__":
+    main()
