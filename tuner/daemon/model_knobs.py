@@ -4,12 +4,14 @@ The model is a misaligned lattice named in ``daemon.model`` (its own error
 seed and correction state), never the machine.  Building it takes tens of
 seconds, so the full knob set is kept in ``<data dir>/model-knobs/`` under a
 key made of the model seed, state and a hash of everything that shapes the
-knobs (the ``ring`` and ``knobs`` configuration sections and the code
-version); a restart with the same model loads the file instead.
+knobs (the ``ring`` and ``knobs`` configuration sections and the source of
+the model and knob code, ``iocsim`` and ``tuner.knobs``); a restart with the
+same model, configuration and code loads the file instead.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -24,10 +26,23 @@ log = logging.getLogger("tuner.daemon")
 CACHE_DIR = "model-knobs"
 
 
+@functools.lru_cache(maxsize=1)
+def code_fingerprint() -> str:
+    """A hash of the source files that build model knobs (``iocsim/*.py``, ``tuner/knobs/*.py``)."""
+    import iocsim
+    import tuner.knobs
+
+    digest = hashlib.sha256()
+    for package in (iocsim, tuner.knobs):
+        for path in sorted(Path(package.__file__).parent.glob("*.py")):
+            digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
+
+
 def cache_path(data_dir: Path, model: Mapping[str, Any], config: Mapping[str, Any]) -> Path:
     """The cache file of the model's knob set: ``model-knobs/model-s<seed>-<state>-<hash>.npz``."""
     shaping = {"seed": model["seed"], "state": model["state"], "ring": config.get("ring") or {},
-               "knobs": config.get("knobs") or {}, "version": tuner.__version__}
+               "knobs": config.get("knobs") or {}, "version": tuner.__version__, "code": code_fingerprint()}
     digest = hashlib.sha256(json.dumps(shaping, sort_keys=True, default=str).encode()).hexdigest()[:12]
     return Path(data_dir) / CACHE_DIR / f"model-s{model['seed']}-{model['state']}-{digest}.npz"
 
