@@ -23,6 +23,8 @@ which is what the fast surrogate linearises.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import at
@@ -77,6 +79,23 @@ class OrbitSolver:
         self._theta[5] = ring.beta * at.clight * self._harmonic / f_rf - length
         self._steps = np.array([self.XY_STEP] * 4 + [self.DP_STEP] * 2)
         self._refs = np.arange(len(ring) + 1, dtype=np.uint32)
+        self._holding = self._parsed = False
+
+    @contextlib.contextmanager
+    def parsed_once(self) -> Iterator[None]:
+        """Within this block, parse the lattice for tracking only once.
+
+        pyAT's tracking reads numpy-array attributes (``KickAngle``,
+        ``PolynomA``, ...) through pointers, so in-place changes of corrector
+        strengths are seen without re-parsing.  Valid only while nothing else
+        is tracked in between and no element is added, removed or given a new
+        array: the surrogate's finite differences are such a block.
+        """
+        self._holding, self._parsed = True, False
+        try:
+            yield
+        finally:
+            self._holding = self._parsed = False
 
     def solve(self, guess: np.ndarray | None, df: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return (orbit0, orbits (n+1, 6) at every element entrance, matrices (n+1, 6, 6)).
@@ -93,12 +112,12 @@ class OrbitSolver:
             theta[5] += ring.beta * at.clight * self._harmonic * (1.0 / (f_rf + df) - 1.0 / f_rf)
         # Parsing the lattice costs three times the tracking itself; later
         # iterations track the unchanged lattice, so they reuse the parse.
-        reuse = False
+        reuse = self._holding and self._parsed
         for _ in range(self.max_iterations):
             delta = np.diag(self._steps)
             parts = np.asfortranarray(np.column_stack([x0, x0[:, None] + delta, x0[:, None] - delta]))
             out = atpass(ring, parts, 1, refpts=self._refs, energy=ring.energy, particle=ring.particle, reuse=reuse)
-            reuse = True
+            reuse = self._parsed = True
             out = out[:, :, :, 0]
             if not np.all(np.isfinite(out[:, :, -1])):
                 raise at.AtError("no closed orbit: the beam is lost with these settings")

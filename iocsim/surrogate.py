@@ -99,19 +99,20 @@ class LinearSurrogate:
                          self.options["skew_step_per_m"])
         jr, ga, js, jb, ju = [], [], [], [], []
         try:
-            for j, h in enumerate(steps):
-                x = x_ref.copy()
-                x[j] += h
-                ring.set_correctors(x)
-                tp, bp, up = self._probe()
-                x[j] -= 2 * h
-                ring.set_correctors(x)
-                tm, bm, um = self._probe()
-                jr.append((tp.r - tm.r) / (2 * h))
-                ga.append((tp.a - tm.a) / (2 * h))
-                js.append((tp.s - tm.s) / (2 * h))
-                jb.append((bp - bm) / (2 * h))
-                ju.append((up - um) / (2 * h))
+            with ring._solver.parsed_once():
+                for j, h in enumerate(steps):
+                    x = x_ref.copy()
+                    x[j] += h
+                    ring.set_correctors(x)
+                    tp, bp, up = self._probe()
+                    x[j] -= 2 * h
+                    ring.set_correctors(x)
+                    tm, bm, um = self._probe()
+                    jr.append((tp.r - tm.r) / (2 * h))
+                    ga.append((tp.a - tm.a) / (2 * h))
+                    js.append((tp.s - tm.s) / (2 * h))
+                    jb.append((bp - bm) / (2 * h))
+                    ju.append((up - um) / (2 * h))
         finally:
             ring.set_correctors(x_ref)
         jr_, js_ = np.column_stack(jr), np.column_stack(js)

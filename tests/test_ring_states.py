@@ -44,13 +44,13 @@ def test_correction_lowers_dispersion_and_emittance_for_most_seeds(ensemble):
     assert np.median(cor_e) < 0.5 * np.median(unc_e)
 
 
-def test_same_seed_same_ring_and_different_seed_differs(ring_seed1):
-    again = SimulatedRing(1)
-    np.testing.assert_array_equal(again.correctors(), ring_seed1.correctors())
-    assert again.vertical_emittance() == ring_seed1.vertical_emittance()
-    np.testing.assert_array_equal(again.errors.bpms.offset, ring_seed1.errors.bpms.offset)
-    other = SimulatedRing(2)
-    assert not np.array_equal(other.correctors(), ring_seed1.correctors())
+def test_same_seed_same_ring_and_different_seed_differs():
+    first, again = SimulatedRing(3), SimulatedRing(3)
+    np.testing.assert_array_equal(again.correctors(), first.correctors())
+    assert again.vertical_emittance() == first.vertical_emittance()
+    np.testing.assert_array_equal(again.errors.bpms.offset, first.errors.bpms.offset)
+    other = SimulatedRing(4)
+    assert not np.array_equal(other.correctors(), first.correctors())
 
 
 def test_ideal_ring_sits_on_the_quantum_floor():
