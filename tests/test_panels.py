@@ -45,7 +45,7 @@ def panel_uses(path: Path) -> list[Use]:
     for w in root.iter("widget"):
         kind, name = w.get("type"), w.findtext("name", "")
 
-        def add(pv: str, kinds: set[str], writes: bool, value: str = "") -> None:
+        def add(pv: str, kinds: set[str], writes: bool, value: str = "", kind: str = kind, name: str = name) -> None:
             uses.append(Use(path.name, kind, name, _expand(pv, macros), frozenset(kinds), writes, value))
 
         pv = w.findtext("pv_name", "").strip()

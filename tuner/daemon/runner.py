@@ -103,7 +103,7 @@ class Runner:
         """Prepare (knobs, connect, crash check), then loop until ``stop`` is set."""
         try:
             self._prepare()
-        except Exception as exc:  # noqa: BLE001 - the daemon must report, not die silently
+        except Exception as exc:  # the daemon must report, not die silently
             log.exception("start-up failed")
             self._feed(Event.FAILED, f"start-up failed: {exc}")
         while not stop.is_set():

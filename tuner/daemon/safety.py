@@ -82,7 +82,7 @@ class Limits:
         self.check(current, "current setting")
         self.check(target, "target")
         change = target - current
-        n_steps = int(math.ceil(float(np.max(np.abs(change) / self.max_step)) - 1e-9))
+        n_steps = math.ceil(float(np.max(np.abs(change) / self.max_step)) - 1e-9)
         if n_steps <= 0:
             return [] if np.array_equal(current, target) else [target.copy()]
         steps = [current + change * (k / n_steps) for k in range(1, n_steps)]
