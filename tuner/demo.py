@@ -80,7 +80,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"knobs: {epics.caget('TUNER:KNOBSRC', as_string=True, use_monitor=False)}", flush=True)
         epics.caput("TUNER:ALGO", "RCDS", wait=True)
         epics.caput("TUNER:CMD", "START", wait=True)
-        print("RCDS run started by writing START to TUNER:CMD", flush=True)
+        message, deadline = "", time.monotonic() + 20
+        while "started" not in message and time.monotonic() < deadline:
+            time.sleep(0.2)
+            message = epics.caget("TUNER:MSG", as_string=True, use_monitor=False)
+        print(f"RCDS started by writing START to TUNER:CMD: {message}", flush=True)
         state = ""
         while state not in ("DONE", "FAULT", "IDLE"):
             time.sleep(1.0)
