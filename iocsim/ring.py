@@ -87,10 +87,11 @@ class SimulatedRing:
             "coupling_correction": coupling_parameters(cfg["coupling_correction"]),
             "surrogate": cfg["surrogate"] or {},
         }
-        design4, (rx, ry), (self.quantum_floor, self._beta_y_vbsm) = _design(
+        # quantum_floor [m rad]: the vertical emittance floor; beta_y_vbsm [m]: design beta_y at the VBSM
+        design4, (rx, ry), (self.quantum_floor, self.beta_y_vbsm) = _design(
             json.dumps(self._params["lattice"], sort_keys=True)
         )
-        self.design = design4
+        self.design = design4  #: the 4D design lattice (no errors, no radiation), shared and read-only
         self.layout = RingLayout.of(design4)
         lay = self.layout
         self.kicker_indices, self.skew_indices = lay.vkicks, lay.skews
@@ -175,7 +176,7 @@ class SimulatedRing:
         from the equilibrium beam matrix, plus the quantum floor times beta_y.
         """
         r66 = self._evaluate().r66
-        return float(np.sqrt(max(r66[2, 2], 0.0) + self.quantum_floor * self._beta_y_vbsm))
+        return float(np.sqrt(max(r66[2, 2], 0.0) + self.quantum_floor * self.beta_y_vbsm))
 
     def _read_all_xy(self, orbit0: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
         orbits = orbit_along(self.lattice, orbit0)

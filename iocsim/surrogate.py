@@ -126,7 +126,7 @@ class LinearSurrogate:
         self._emit = SumOfSquares(scale * (float(t0.r @ t0.r) + rest0), scale * grad, scale * hess)
         self.jacobian, self.residual0 = self._emit.r, self._emit.c
         self.emittance_offset = self._emit.rest + self.quantum_floor
-        self._beta_y = float(ring._beta_y_vbsm)
+        self._beta_y = float(ring.beta_y_vbsm)
         size2 = float(env0.r66[2, 2])
         other = size2 - self._beta_y * emit0
         self._s_scale = other / float(t0.s @ t0.s) if t0.s @ t0.s > 0 else 1.0

@@ -36,7 +36,7 @@ def test_beam_size_includes_dispersion_and_tilt(ring_seed1):
     ring = ring_seed1
     env = ring.envelope()
     from_emittance_only = np.sqrt(ring.vertical_emittance() * 15.5)
-    assert ring.beam_size() == pytest.approx(np.sqrt(env.r66[2, 2] + ring.quantum_floor * ring._beta_y_vbsm))
+    assert ring.beam_size() == pytest.approx(np.sqrt(env.r66[2, 2] + ring.quantum_floor * ring.beta_y_vbsm))
     assert ring.beam_size() > 0.9 * from_emittance_only
 
 
