@@ -27,7 +27,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from tests.fixtures.ioc import free_port, start_ioc, stop_ioc_process  # noqa: E402
+from tests.fixtures.ca_ports import free_port  # noqa: E402
+from tests.fixtures.ioc import start_ioc, stop_ioc_process  # noqa: E402
 
 
 def _timed(fn, repeats: int) -> list[float]:
