@@ -3,7 +3,8 @@
 Each measurement runs the narrow range only (the five gene sets, SPEA2 30 x 30,
 surrogate model) on ``--lattices`` fresh lattices with an empty trial cache;
 the wall time includes starting the local cluster and each worker's first
-(design-lattice) build.  ``table2_estimated_s`` is 179 trials at the 2-worker rate.
+(design-lattice) build.  ``table2_estimated_s`` is 179 trials at the 2-worker rate;
+``table2_steady_state_s`` is 179 times the mean trial time over 2 workers (no start-up).
 
 Run: ``.venv/bin/python bench/studies.py [--lattices 4]``.
 Prints the JSON and writes ``bench/results/studies.json``.
@@ -48,17 +49,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--lattices", type=int, default=4, help="trials per measurement")
     args = parser.parse_args()
+    load_start = os.getloadavg()[0]
     runs = {str(w): measure(w, args.lattices, 1) for w in (1, 2)}
     rate2 = runs["2"]["trials_per_s"]
     result = {
         "trials_per_s": {w: round(r["trials_per_s"], 4) for w, r in runs.items()},
         "table2_estimated_s": round(PAPER_TRIALS / rate2, 1),
+        "table2_steady_state_s": round(PAPER_TRIALS * runs["2"]["mean_trial_s"] / 2, 1),
         "target_s": TARGET_S,
         "target_met": PAPER_TRIALS / rate2 < TARGET_S,
         "runs": runs,
         "what": "ga-genes narrow range, 5 gene sets, SPEA2 30x30, surrogate; per trial: ring + surrogate build "
                 "(mean_model_s) and 5 GA runs; wall time includes cluster start-up",
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
+                    "load_avg_1min_at_start": round(load_start, 2),
                     "load_avg_1min_at_end": round(os.getloadavg()[0], 2)},
     }
     text = json.dumps(result, indent=2)

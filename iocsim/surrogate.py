@@ -119,8 +119,8 @@ class LinearSurrogate:
         g = np.stack(ga)  # (81, n, 2, 6)
         srest = t0.s_rest
         rest0 = float(np.einsum("nij,njk,nik->", t0.a, srest, t0.a))
-        grad = jr_.T @ t0.r + np.einsum("jnab,nbc,nac->j", g, srest, t0.a)
-        hess = jr_.T @ jr_ + np.einsum("jnab,nbc,knac->jk", g, srest, g)
+        grad = jr_.T @ t0.r + np.einsum("jnab,nbc,nac->j", g, srest, t0.a, optimize=True)
+        hess = jr_.T @ jr_ + np.einsum("jnab,nbc,knac->jk", g, srest, g, optimize=True)
         emit0 = float(env0.mode_emittances[1])
         scale = emit0 / (float(t0.r @ t0.r) + rest0)
         self._emit = SumOfSquares(scale * (float(t0.r @ t0.r) + rest0), scale * grad, scale * hess)

@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
+import numpy as np
 import pytest
 
-from iocsim.config import ConfigError
+from iocsim.config import ConfigError, load_config
+from iocsim.vbsm import VBSMNoise
+from tuner.algorithms import measure_beam_size, orbit_objective
+from tuner.studies.batch import check_measurement, measured_sizes, orbit_sums
 from tuner.studies.cache import TrialCache, trial_key
 from tuner.studies.common import trial_rngs
 from tuner.studies.executor import Execution, run_trials
@@ -83,3 +88,55 @@ def test_tables_count_majority_and_flags():
     assert t["ci"][0][1][0] < 2 / 3 < t["ci"][0][1][1]
     assert t["flagged_trials"] == 1 and t["flagged_runs"] == {"a": 0, "b": 1}
     assert t["fraction"][0][0] is None
+
+
+def test_batched_averaging_rule_equals_the_row_by_row_rule():
+    # a heavy tail so that many sets fail min_good and the retries are exercised
+    vbsm = VBSMNoise({"tail_probability": 0.6, "tail_scale": 8e-6})
+    rng = np.random.default_rng(5)
+    sizes = np.linspace(10e-6, 40e-6, 40)
+    sets = {s: [vbsm.sample(rng, s, 10) for _ in range(4)] for s in sizes}
+    measurement = {"n_readings": 10, "window": 4e-6, "min_good": 5, "max_retries": 3}
+    row_by_row = []
+    for s in sizes:
+        queue = iter(sets[s])
+        row_by_row.append(measure_beam_size(lambda n, q=queue: next(q), **measurement))
+    served = {s: iter(sets[s]) for s in sizes}
+    batched = measured_sizes(sizes, lambda s, n: next(served[s]), measurement)
+    assert sum(m.n_sets > 1 for m in row_by_row) >= 5 and any(m.flagged for m in row_by_row)
+    assert np.allclose(batched, [m.mean for m in row_by_row], rtol=1e-12, atol=0)
+    with pytest.raises(ValueError, match="n_readings"):
+        check_measurement(dict(measurement, n_readings=3))
+
+
+def test_batched_orbit_sums_equal_orbit_objective():
+    readings = np.random.default_rng(6).normal(0, 1e-4, (7, 3))
+    target = [1e-5, 0.0, -2e-5]
+    assert np.allclose(orbit_sums(readings, target), [orbit_objective(r, target) for r in readings], rtol=1e-12)
+    with pytest.raises(ValueError, match="finite"):
+        orbit_sums(np.full((2, 3), np.nan))
+
+
+def test_cache_keys_follow_the_code(tmp_path, monkeypatch):
+    from tuner.studies import cache
+    from tuner.studies.ga_genes import trial_params
+    from tuner.studies.model import model_knobs_path
+
+    assert "iocsim" in cache.CODE_PACKAGES
+    params = trial_params(study_settings(None), "surrogate", "k", load_config(None), ["narrow"])[0]
+    assert params["code"] == cache.code_fingerprint()
+    name = model_knobs_path(Path("x"), 1, "uncorrected", None).name
+    assert name.startswith("model_knobs_1_uncorrected_") and name.endswith(".npz")
+    # an edited source gives another fingerprint
+    (tmp_path / "fppkg").mkdir()
+    source = tmp_path / "fppkg" / "__init__.py"
+    source.write_text("A = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(cache, "CODE_PACKAGES", ("fppkg",))
+    cache.code_fingerprint.cache_clear()
+    before = cache.code_fingerprint()
+    source.write_text("A = 2\n")
+    cache.code_fingerprint.cache_clear()
+    assert cache.code_fingerprint() != before
+    monkeypatch.undo()
+    cache.code_fingerprint.cache_clear()

@@ -26,13 +26,13 @@ from tuner.algorithms import (
     SPEA2,
     Problem,
     majority_comparison,
-    measure_beam_size,
     orbit_objective,
 )
 from tuner.algorithms.config import algorithm_settings
 from tuner.knobs import KnobSet
 
-from .cache import TrialCache
+from .batch import check_measurement, measured_sizes, orbit_sums
+from .cache import TrialCache, code_fingerprint
 from .common import (
     StudyContext,
     config_digest,
@@ -66,23 +66,20 @@ def gene_set(ks: KnobSet, name: str) -> KnobSet:
 
 
 class Objectives:
-    """(beam size [m], undulator orbit sum of squares [m^2]) of gene rows on one lattice."""
+    """(beam size [m], undulator orbit sum of squares [m^2]) of gene rows on one lattice, all rows at once."""
 
     def __init__(self, lat: TunedLattice, genes: KnobSet, rng: np.random.Generator | None, vbsm: VBSMNoise,
                  measurement: Mapping[str, Any], orbit_target: Any) -> None:
         self.lat, self.genes, self.rng, self.vbsm = lat, genes, rng, vbsm
         self.measurement, self.orbit_target = dict(measurement), orbit_target
+        check_measurement(self.measurement)
 
     def __call__(self, rows: np.ndarray, noisy: bool = True) -> np.ndarray:
-        out = np.empty((len(rows), 2))
-        for i, change in enumerate(self.genes.corrector_change(np.atleast_2d(rows))):
-            self.lat.set_change(change)
-            size = self.lat.beam_size()
-            rng = self.rng if noisy else None
-            if rng is not None:
-                size = measure_beam_size(functools.partial(self.vbsm.sample, rng, size), **self.measurement).mean
-            out[i] = size, orbit_objective(self.lat.undulator_orbit(rng), self.orbit_target)
-        return out
+        rng = self.rng if noisy else None
+        sizes, orbits = self.lat.evaluate(self.genes.corrector_change(np.atleast_2d(rows)), rng)
+        if rng is not None:
+            sizes = measured_sizes(sizes, functools.partial(self.vbsm.sample, rng), self.measurement)
+        return np.column_stack([sizes, orbit_sums(orbits, self.orbit_target)])
 
 
 def run_ga(objectives: Objectives, half_width: float, rng: np.random.Generator,
@@ -131,7 +128,8 @@ def trial_params(settings: dict[str, Any], model: str, digest: str, cfg: Mapping
               "gene_sets": list(ga["gene_sets"]), "half_width": ga["half_width"],
               "ranges": {r: ga["ranges"][r] for r in ranges}, "noise": ga["noise"], "spea2": spea2,
               "measurement": algo["measurement"], "orbit_target": algo["orbit"]["target"],
-              "study_seed": settings["seed"], "knobs": digest, "config": config_digest(cfg, ("ring", "knobs", "ioc"))}
+              "study_seed": settings["seed"], "knobs": digest, "code": code_fingerprint(),
+              "config": config_digest(cfg, ("ring", "knobs", "ioc"))}
     return [dict(common, lattice_seed=ga["first_lattice"] + i) for i in range(ga["lattices"])]
 
 

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from .cache import TrialCache
+from .cache import TrialCache, code_fingerprint
 from .common import (
     StudyContext,
     config_digest,
@@ -89,7 +89,8 @@ def trial_params(settings: dict[str, Any], state: str, model: str, digest: str, 
     kc = settings["knob_count"]
     return [{"study": "knob-count", "lattice_seed": kc["first_lattice"] + i, "state": state, "model": model,
              "validity": settings["surrogate"]["validity"], "half_width_k15": kc["half_width_k15"],
-             "max_half_width": kc["max_half_width"], "xatol": kc["xatol"], "knobs": digest, "config": cfg_digest}
+             "max_half_width": kc["max_half_width"], "xatol": kc["xatol"], "knobs": digest,
+             "code": code_fingerprint(), "config": cfg_digest}
             for i in range(kc["lattices"])]
 
 

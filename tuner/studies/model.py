@@ -17,10 +17,20 @@ import numpy as np
 from iocsim.config import load_config
 from tuner.knobs import KnobSet
 
+from .cache import code_fingerprint, trial_key
+
+
+def model_knobs_path(out_dir: Path, seed: int, state: str, config: Mapping[str, Any] | None) -> Path:
+    """``<out_dir>/model_knobs_<seed>_<state>_<tag>.npz``, the tag a hash of the ring and knobs
+    configuration and of the code, so knobs built by an older ring model are never reused."""
+    cfg = load_config(config)
+    tag = trial_key({"ring": cfg["ring"], "knobs": cfg["knobs"], "code": code_fingerprint()})[:10]
+    return Path(out_dir) / f"model_knobs_{seed}_{state}_{tag}.npz"
+
 
 def model_knobs(out_dir: Path, seed: int, state: str, config: Mapping[str, Any] | None) -> KnobSet:
     """All 81 eigen-knobs of the model ring (``seed``, ``state``), from ``out_dir`` if already built."""
-    path = Path(out_dir) / f"model_knobs_{seed}_{state}.npz"
+    path = model_knobs_path(out_dir, seed, state, config)
     if path.exists():
         return KnobSet.load(path)
     from iocsim.ring import SimulatedRing
@@ -72,6 +82,17 @@ class TunedLattice:
         """Set the correctors to the start plus ``change`` (81 values, kicks [rad], skews [1/m])."""
         self.max_range_ratio = max(self.max_range_ratio, float(np.max(np.abs(change) / self.limits)))
         self.model.set_correctors(self.start + change)
+
+    def evaluate(self, changes: np.ndarray, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Noiseless beam sizes [m] (k,) and undulator readings [m] (k x 3) of ``changes`` (k x 81) from the start."""
+        changes = np.atleast_2d(changes)
+        self.max_range_ratio = max(self.max_range_ratio, float(np.max(np.abs(changes) / self.limits)))
+        sizes, orbits = np.empty(len(changes)), []
+        for i, change in enumerate(changes):
+            self.model.set_correctors(self.start + change)
+            sizes[i] = self.model.beam_size()
+            orbits.append(self.model.undulator_bpm_readings(rng))
+        return sizes, np.array(orbits, dtype=float)
 
     def beam_size(self) -> float:
         """Noiseless projected vertical beam size at the VBSM [m]."""
