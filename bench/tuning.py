@@ -22,7 +22,7 @@ true (noiseless) beam size removes 90 % of the excess was applied; runs stop
 there or at the budget (then the count is ``null`` and the median treats it
 as infinite).
 
-Run: ``.venv/bin/python bench/tuning.py [--seeds 1 ... 10] [--state uncorrected] [--model surrogate]``.
+Run: ``.venv/bin/python bench/tuning.py [--seeds 1 ... 10] [--state uncorrected] [--model ring|surrogate]`` (default ring: the full pyAT model, ~4 min on 2 cores).
 Prints the JSON and writes ``bench/results/tuning.json``.
 """
 
@@ -175,7 +175,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(1, 11)))
     parser.add_argument("--state", default="uncorrected", choices=["uncorrected", "corrected"])
-    parser.add_argument("--model", default="surrogate", choices=["surrogate", "ring"])
+    parser.add_argument("--model", default="ring", choices=["surrogate", "ring"])
     parser.add_argument("--budget", type=int, default=3000, help="settings at most per method and seed")
     parser.add_argument("--range-k15", type=float, default=2.0, help="gene bounds in units of k15")
     parser.add_argument("--noise-repeats", type=int, default=10)
