@@ -131,7 +131,9 @@ def _compute_model_response(ring_json: str) -> np.ndarray:
     return jac
 
 
-def correct_coupling_and_dispersion(ring: SimulatedRing, rng: np.random.Generator, ring_section: dict[str, Any]) -> None:
+def correct_coupling_and_dispersion(
+    ring: SimulatedRing, rng: np.random.Generator, ring_section: dict[str, Any]
+) -> None:
     """Apply the damped least-squares correction to ``ring``'s 81 correctors in place.
 
     ``ring_section`` is the machine's whole checked ``ring`` configuration (the

@@ -132,14 +132,6 @@ class OrbitSolver:
         raise at.AtError(f"closed orbit did not converge in {self.max_iterations} iterations")
 
 
-def closed_orbit(ring: at.Lattice, guess: np.ndarray | None = None) -> np.ndarray:
-    """6D closed orbit at the start, warm-started from ``guess``."""
-    orbit, _ = at.find_orbit6(ring, guess=guess)
-    if not np.all(np.isfinite(orbit)):
-        raise at.AtError("no closed orbit: the ring is unstable with these settings")
-    return orbit
-
-
 def orbit_along(ring: at.Lattice, orbit0: np.ndarray) -> np.ndarray:
     """(n_elements + 1, 6) closed orbit at each element entrance and at the end."""
     out = internal_lpass(ring, orbit0.copy(order="K"), refpts=at.All)

@@ -100,7 +100,12 @@ def _family_groups(ring: at.Lattice, indices: np.ndarray) -> list[list[int]]:
 
 
 def apply_errors(
-    ring: at.Lattice, design: at.Lattice, layout: RingLayout, seed: int, section: dict[str, Any] | None, scale: float = 1.0
+    ring: at.Lattice,
+    design: at.Lattice,
+    layout: RingLayout,
+    seed: int,
+    section: dict[str, Any] | None,
+    scale: float = 1.0,
 ) -> MachineErrors:
     """Misalign ``ring`` in place with ``scale`` times the errors of ``seed``; return the BPM errors.
 

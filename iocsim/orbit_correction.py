@@ -11,7 +11,8 @@ the measured (offset, gain, roll, noise) BPM readings of the 6D closed orbit.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import at
 import numpy as np
@@ -27,7 +28,9 @@ def orbit_parameters(section: dict[str, Any] | None) -> dict[str, Any]:
     return check_keys(section or {}, ORBIT_DEFAULTS, "ring.orbit_correction")
 
 
-def response_matrices(ring4: at.Lattice, bpms: np.ndarray, hcors: np.ndarray, vkicks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def response_matrices(
+    ring4: at.Lattice, bpms: np.ndarray, hcors: np.ndarray, vkicks: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Analytic horizontal (BPM x HCOR) and vertical (BPM x VKICK) orbit responses [m/rad]."""
     _, bd, ld = at.get_optics(ring4, refpts=range(len(ring4) + 1))
     qx, qy = ld.mu[-1, :2] / (2 * np.pi)
