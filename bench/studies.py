@@ -6,7 +6,7 @@ the wall time includes starting the local cluster and each worker's first
 (design-lattice) build.  ``table2_estimated_s`` is 179 trials at the 2-worker rate;
 ``table2_steady_state_s`` is 179 times the mean trial time over 2 workers (no start-up).
 
-Run: ``.venv/bin/python bench/studies.py [--lattices 4]``.
+Run: ``.venv/bin/python bench/studies.py [--lattices 16]`` (about 2.5 minutes; fewer lattices overweight the start-up).
 Prints the JSON and writes ``bench/results/studies.json``.
 """
 
@@ -47,7 +47,7 @@ def measure(workers: int, lattices: int, first: int) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--lattices", type=int, default=4, help="trials per measurement")
+    parser.add_argument("--lattices", type=int, default=16, help="trials per measurement")
     args = parser.parse_args()
     load_start = os.getloadavg()[0]
     runs = {str(w): measure(w, args.lattices, 1) for w in (1, 2)}
