@@ -166,9 +166,9 @@ def report(summaries: dict[str, dict[str, Any]], facts: dict[str, Any]) -> str:
         if share8 is None:
             lines.append(f"* {state}: no improvement to share out.")
             continue
-        verdict = "agrees" if share8 >= 0.7 else "differs"
+        verdict = "agrees with" if share8 >= 0.7 else "differs from"
         lines.append(f"* {state}: the first 8 knobs give {share8:.0%} of the improvement of all 81; this "
-                     f"{verdict} with the paper's \"first few knobs\" statement.")
+                     f"{verdict} the paper's \"first few knobs\" statement.")
     if len(summaries) == 2:
         u, c = (summaries[k]["improvement_share"].get("8") for k in ("uncorrected", "corrected"))
         if u is not None and c is not None:
