@@ -90,7 +90,10 @@ def _watch_parent(pid: int) -> None:
     was_parent = os.getppid() == pid
     while _process_exists(pid) and (not was_parent or os.getppid() == pid):
         time.sleep(PARENT_POLL)
-    print(f"iocsim: parent process {pid} is gone, stopping", file=sys.stderr, flush=True)
+    try:
+        print(f"iocsim: parent process {pid} is gone, stopping", file=sys.stderr, flush=True)
+    except OSError:
+        pass  # the parent held our output pipe: it is closed now, which must not stop the shutdown
     os.kill(os.getpid(), signal.SIGTERM)
 
 

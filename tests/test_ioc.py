@@ -228,10 +228,16 @@ def test_bad_arguments_exit_with_a_clear_error():
     assert result.returncode == 2 and "--settle-time" in result.stderr
 
 
-def test_the_ioc_exits_when_its_parent_dies():
+@pytest.mark.parametrize("output", ["inherited", "piped to the parent"])
+def test_the_ioc_exits_when_its_parent_dies(output):
+    # "piped": the parent reads the IOC's output until it is ready, then dies with the
+    # pipe's read end, as when pytest is killed (the IOC's goodbye line then hits EPIPE)
+    piped = output.startswith("piped")
+    pipe = ", stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True" if piped else ""
+    wait_ready = "next(l for l in iter(p.stdout.readline, '') if l.startswith('iocsim ready')); " if piped else ""
     launcher = ("import subprocess, sys, os, time; "
-                f"p = subprocess.Popen({iocsim_command()!r} + ['--parent-pid', str(os.getpid())]); "
-                "print(p.pid, flush=True); time.sleep(600)")
+                f"p = subprocess.Popen({iocsim_command()!r} + ['--parent-pid', str(os.getpid())]{pipe}); "
+                f"{wait_ready}print(p.pid, flush=True); time.sleep(600)")
     parent = subprocess.Popen([sys.executable, "-c", launcher], env=ioc_env(free_port()), stdout=subprocess.PIPE,
                               text=True, start_new_session=True)
     child = int(parent.stdout.readline())
