@@ -25,6 +25,7 @@ def test_emittance_matches_ohmi_envelope():
             env = ring.envelope()
             emit0, beamdata = _ohmi(ring)
             np.testing.assert_allclose(env.mode_emittances[:2], beamdata.mode_emittances[:2], rtol=1e-6)
+            assert ring.horizontal_emittance() == pytest.approx(beamdata.mode_emittances[0], rel=1e-6)
             assert env.r66[2, 2] == pytest.approx(emit0.r66[2, 2], rel=1e-6)
             assert ring.vertical_emittance() == pytest.approx(beamdata.mode_emittances[1] + ring.quantum_floor, rel=1e-6)
             np.testing.assert_allclose(env.orbit, emit0.orbit6, atol=1e-12)

@@ -63,13 +63,20 @@ def _build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load(args: argparse.Namespace) -> KnobSet | int:
+    """The knob set named by ``args.file``, or the exit status of a clear error."""
+    try:
+        return KnobSet.load(args.file)
+    except KnobFileError as exc:
+        return _fail(str(exc))
+
+
 def _show(args: argparse.Namespace) -> int:
     from tuner.knobs.summary import summary
 
-    try:
-        ks = KnobSet.load(args.file)
-    except KnobFileError as exc:
-        return _fail(str(exc))
+    ks = _load(args)
+    if isinstance(ks, int):
+        return ks
     print(summary(ks, args.rows if args.rows is not None else ks.default_count))
     return 0
 
@@ -77,10 +84,9 @@ def _show(args: argparse.Namespace) -> int:
 def _plot(args: argparse.Namespace) -> int:
     from tuner.knobs.plots import plot_all
 
-    try:
-        ks = KnobSet.load(args.file)
-    except KnobFileError as exc:
-        return _fail(str(exc))
+    ks = _load(args)
+    if isinstance(ks, int):
+        return ks
     paths = plot_all(ks, args.out)
     for path in paths:
         print(f"wrote {path}")
