@@ -4,8 +4,12 @@ Starts ``iocsim`` (settle time 0 by default) on a free loopback port and
 measures, over ``--repeats`` rounds:
 
 * ``write81_confirm_median_s`` - put all 81 magnet setpoints with completion
-  callbacks, pipelined, and wait until every completion has arrived;
-* ``write81_serial_median_s``  - the same with one ``put(wait=True)`` after the other;
+  callbacks and wait until every completion has arrived, as the daemon does
+  (``tuner.daemon.machine.PutBatch``: pyepics' libca, puts issued back to back,
+  one flush);
+* ``write81_pv_put_median_s``  - the same through ``epics.PV.put(use_complete=True)``
+  on monitored PVs, pipelined (pyepics polls 0.1 ms or more after every put);
+* ``write81_serial_median_s``  - one ``put(wait=True)`` after the other;
 * ``put_callback_median_s``    - one put with completion callback, round trip;
 * ``read_beam_size_median_s``  - one ``get(use_monitor=False)`` of the VBSM beam size.
 
@@ -27,8 +31,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from tests.fixtures.ca_ports import free_port  # noqa: E402
-from tests.fixtures.ioc import start_ioc, stop_ioc_process  # noqa: E402
+from tests.fixtures.ca_ports import free_port
+from tests.fixtures.ioc import start_ioc, stop_ioc_process
+from tuner.daemon.machine import PutBatch
 
 
 def _timed(fn, repeats: int) -> list[float]:
@@ -56,12 +61,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         import epics
 
-        pvs = [epics.PV(sp) for sp, _ in ioc.magnet_pvs]
-        vbsm = epics.PV(ioc.settings.pv["vbsm"])
-        for pv in [*pvs, vbsm]:
-            if not pv.wait_for_connection(10):
-                raise RuntimeError(f"cannot connect to {pv.pvname}")
-        start = [pv.get(use_monitor=False) for pv in pvs]
+        def connected(pvs: list) -> list:
+            for pv in pvs:
+                if not pv.wait_for_connection(10):
+                    raise RuntimeError(f"cannot connect to {pv.pvname}")
+            return pvs
+
+        # The daemon's way first, on unmonitored channels (as the daemon has them):
+        # a monitor on a setpoint costs the server a publish per write.
+        plain = connected([epics.PV(sp, auto_monitor=False) for sp, _ in ioc.magnet_pvs])
+        vbsm = connected([epics.PV(ioc.settings.pv["vbsm"], auto_monitor=False)])[0]
+        start = [pv.get(use_monitor=False) for pv in plain]
         state = {"step": 0}
 
         def values() -> list[float]:
@@ -69,7 +79,17 @@ def main(argv: list[str] | None = None) -> int:
             delta = 1e-3 * (state["step"] % 2)
             return [v + delta for v in start]
 
+        batch = PutBatch([pv.chid for pv in plain])
+
         def write_confirm() -> None:
+            if not batch.put(values(), timeout=5.0) or batch.failed():
+                raise RuntimeError(f"puts failed or timed out: {batch.failed()} {batch.late()}")
+
+        write_confirm()  # warm-up
+        results = {"write81_confirm": _timed(write_confirm, args.repeats)}
+        pvs = connected([epics.PV(sp) for sp, _ in ioc.magnet_pvs])  # monitored, pyepics' default
+
+        def write_pv_put() -> None:
             for pv, value in zip(pvs, values()):
                 pv.put(value, use_complete=True)
             while not all(pv.put_complete for pv in pvs):
@@ -82,13 +102,12 @@ def main(argv: list[str] | None = None) -> int:
         def put_one() -> None:
             pvs[0].put(values()[0], wait=True)
 
-        write_confirm()  # warm-up
-        results = {
-            "write81_confirm": _timed(write_confirm, args.repeats),
+        results.update({
+            "write81_pv_put": _timed(write_pv_put, args.repeats),
             "write81_serial": _timed(write_serial, max(args.repeats // 3, 3)),
             "put_callback": _timed(put_one, args.repeats * 3),
             "read_beam_size": _timed(lambda: vbsm.get(use_monitor=False), args.repeats * 3),
-        }
+        })
         for pv, value in zip(pvs, start):
             pv.put(value, wait=True)
     finally:

@@ -54,6 +54,8 @@ def test_magnets_ramp_linearly_and_settle():
     assert list(bank.output(13.0)) == [0.0, 4.0, 0.0]
     bank.set(1, 0.0, now=13.0)  # a new setpoint ramps from where the magnet is
     assert bank.output(14.0, [1])[0] == pytest.approx(2.0)
+    for now in (13.0, 13.5, 14.0, 15.0, 16.0):  # the scalar form agrees with the array form
+        assert bank.output_of(1, now) == pytest.approx(bank.output(now)[1], abs=1e-15)
 
 
 def test_stuck_magnet_holds_then_follows_when_freed():
@@ -61,6 +63,7 @@ def test_stuck_magnet_holds_then_follows_when_freed():
     bank.stick(0, now=0.0)
     bank.set(0, 5.0, now=1.0)
     assert bank.output(2.0)[0] == 1.0 and bank.setpoints[0] == 5.0
+    assert bank.output_of(0, 2.0) == 1.0
     bank.stick(None, now=3.0)
     assert bank.output(3.0)[0] == 5.0
     with pytest.raises(ValueError, match="finite"):

@@ -40,7 +40,7 @@ class MagnetBank:
         """Change the setpoint of magnet ``index`` at time ``now``."""
         if not np.isfinite(value):
             raise ValueError(f"magnet {index}: setpoint must be finite, got {value!r}")
-        self._start[index] = self.output(now)[index]
+        self._start[index] = self.output_of(index, now)
         self._t0[index] = now
         self._duration[index] = self.settle_time
         self.setpoints[index] = value
@@ -57,6 +57,17 @@ class MagnetBank:
             stuck = np.arange(len(self))[pick] == self._stuck
             values[stuck] = self._stuck_value
         return values
+
+    def output_of(self, index: int, now: float) -> float:
+        """Actual value at time ``now`` of magnet ``index`` [SI] (the scalar form of :meth:`output`)."""
+        if index == self._stuck:
+            return self._stuck_value
+        start, target = float(self._start[index]), float(self.setpoints[index])
+        duration = float(self._duration[index])
+        if duration <= 0.0:
+            return target
+        fraction = min(max((now - float(self._t0[index])) / duration, 0.0), 1.0)
+        return start + (target - start) * fraction
 
     def settle_deadline(self, index: int) -> float:
         """Time at which magnet ``index`` reaches its setpoint (or stays stuck)."""

@@ -4,8 +4,9 @@ The :class:`~iocsim.ring.SimulatedRing` lives in one spawned worker process
 (pyAT's tracking holds the GIL for ~10 ms per pass, so a worker *thread*
 would stall Channel Access traffic while it computes).  The server's event
 loop only awaits results.  Requests are coalesced: a recomputation starts
-once requests have paused for :data:`QUIET_TIME` and uses only the newest
-magnet values.
+once requests have paused for :data:`QUIET_TIME`, with the magnet values of
+that moment (a request only marks the model stale, so a burst of writes
+costs nothing here).
 """
 
 from __future__ import annotations
@@ -123,7 +124,7 @@ class ModelWorker:
             raise
         self._count = 1
         self.snapshot = Snapshot(beam_size, emittance, self._count)
-        self._pending: np.ndarray | None = None
+        self._pending = False
         self._wake = asyncio.Event()
         self._running = False
         self._last_request = 0.0
@@ -132,19 +133,23 @@ class ModelWorker:
         """Noisy ring and undulator BPM readings [m], waiting here (use before serving)."""
         return self._executor.submit(_orbit).result()
 
-    def request(self, values: np.ndarray) -> None:
-        """Ask for the machine to be recomputed with magnet ``values`` [SI]."""
-        self._pending = np.array(values, dtype=float)
+    def request(self) -> None:
+        """Mark the model stale: recompute once requests pause."""
+        self._pending = True
         self._last_request = time.monotonic()
         self._wake.set()
 
     @property
     def idle(self) -> bool:
         """Whether no recomputation is pending or running."""
-        return self._pending is None and not self._running
+        return not self._pending and not self._running
 
-    async def run(self, on_snapshot: Callable[[Snapshot], Awaitable[None]]) -> None:
+    async def run(self, magnet_values: Callable[[], np.ndarray],
+                  on_snapshot: Callable[[Snapshot], Awaitable[None]]) -> None:
         """Serve recomputation requests forever, calling ``on_snapshot`` after each.
+
+        ``magnet_values()`` gives the magnets' present values [SI]; it is read
+        when a recomputation starts.
 
         A model that fails (e.g. no closed orbit for extreme magnet values)
         gives a snapshot of NaNs: the beam is lost until the magnets change.
@@ -158,9 +163,10 @@ class ModelWorker:
             self._wake.clear()
             while (quiet := self._last_request + QUIET_TIME - time.monotonic()) > 0:
                 await asyncio.sleep(quiet)
-            values, self._pending = self._pending, None
-            if values is None:
+            if not self._pending:
                 continue
+            self._pending = False
+            values = np.array(magnet_values(), dtype=float)
             self._running = True
             self._count += 1
             try:

@@ -169,12 +169,15 @@ class SimIOC:
         async def hook(channel: HookedDouble, value: float) -> Any:
             now = time.monotonic()
             self.bank.set(index, float(value) * self.scales[index], now)
+            if self.bank.settle_deadline(index) <= now:  # no ramp: caproto posts the setpoint
+                await self._publish_readback(index, now)
+                self._request_model()
+                return value
             await post(channel, float(value))
-            if self.bank.settle_deadline(index) > now:
-                self._ramp_wake.set()
-                while (remaining := self.bank.settle_deadline(index) - time.monotonic()) > 0:
-                    await asyncio.sleep(remaining)
-            await self._publish_readbacks([index])
+            self._ramp_wake.set()
+            while (remaining := self.bank.settle_deadline(index) - time.monotonic()) > 0:
+                await asyncio.sleep(remaining)
+            await self._publish_readback(index, time.monotonic())
             self._request_model()
             return SkipWrite
         return hook
@@ -219,16 +222,27 @@ class SimIOC:
 
     # ----------------------------------------------------------------- background tasks
     def _request_model(self) -> None:
-        now = time.monotonic()
-        self.model.request(self.bank.output(now) + self.drift.offset(now))
+        self.model.request()
 
-    async def _publish_readbacks(self, indices: list[int] | None = None) -> None:
-        """Post the readbacks that changed (of ``indices``, or of every magnet)."""
-        values = self.bank.output(time.monotonic(), indices) / self.scales[indices or slice(None)]
-        for index, value in zip(indices or range(len(values)), values):
+    def _magnet_values(self) -> np.ndarray:
+        """What the magnets give the beam now [SI]: their outputs plus the drift."""
+        now = time.monotonic()
+        return self.bank.output(now) + self.drift.offset(now)
+
+    async def _publish_readbacks(self) -> None:
+        """Post the readbacks that changed."""
+        values = self.bank.output(time.monotonic()) / self.scales
+        for index, value in enumerate(values):
             if value != self._published_rb[index]:
                 self._published_rb[index] = value
                 await post(self.rb[index], float(value))
+
+    async def _publish_readback(self, index: int, now: float) -> None:
+        """Post the readback of magnet ``index`` if it changed."""
+        value = self.bank.output_of(index, now) / float(self.scales[index])
+        if value != self._published_rb[index]:
+            self._published_rb[index] = value
+            await post(self.rb[index], value)
 
     async def _on_snapshot(self, snap: Snapshot) -> None:
         await post(self.sim["SIGY_TRUE"], snap.beam_size / self.vbsm_scale)
@@ -295,8 +309,8 @@ class SimIOC:
 
     async def run(self) -> None:
         """Run every background task until cancelled."""
-        tasks = [self.model.run(self._on_snapshot), self._ramp_loop(), self._drift_loop(), self._vbsm_loop(),
-                 self._orbit_loop(), self._heartbeat_loop()]
+        tasks = [self.model.run(self._magnet_values, self._on_snapshot), self._ramp_loop(), self._drift_loop(),
+                 self._vbsm_loop(), self._orbit_loop(), self._heartbeat_loop()]
         await asyncio.gather(*tasks)
 
     def close(self) -> None:

@@ -10,13 +10,16 @@ which return metres.  Create and use it from one worker thread.
 
 from __future__ import annotations
 
+import ctypes
+import itertools
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import epics
 import numpy as np
+from epics import dbr
 
 
 class MachineFault(RuntimeError):
@@ -39,6 +42,80 @@ def corrector_names(machine: Mapping[str, Any]) -> list[str]:
     kicks = [machine["kicker_name"].format(n=n) for n in range(1, machine["kicker_count"] + 1)]
     skews = [machine["skew_name"].format(n=n) for n in range(1, machine["skew_count"] + 1)]
     return kicks + skews
+
+
+class PutBatch:
+    """Puts with completion callbacks to many double channels, issued back to back.
+
+    pyepics' ``PV.put`` polls the CA client library for at least 0.1 ms after
+    every put, which alone makes 81 pipelined puts take 15 ms or more.  Here the
+    puts go to libca directly (``ca_array_put_callback``), are flushed once,
+    and the completions are counted as libca delivers them, with the status the
+    server returned: a write the server refused (e.g. beyond its drive limits)
+    completes with a failure status, not silently.
+    """
+
+    def __init__(self, chids: Sequence[int]) -> None:
+        self.chids = list(chids)
+        self.status: list[int | None] = [None] * len(self.chids)
+        self._left = 0
+        self._done = threading.Event()
+
+    def _completed(self, index: int, status: int) -> None:
+        self.status[index] = status
+        self._left -= 1
+        if self._left == 0:
+            self._done.set()
+
+    def put(self, values: Sequence[float], timeout: float) -> bool:
+        """Put ``values`` (one per channel) and wait for every completion; False if some did not come in time."""
+        libca = epics.ca.initialize_libca() if epics.ca.libca is None else epics.ca.libca
+        self.status = [None] * len(self.chids)
+        self._done.clear()
+        with _PUT_LOCK:
+            self._left = len(self.chids)
+        for index, (chid, value) in enumerate(zip(self.chids, values, strict=True)):
+            token = next(_TOKENS)
+            usr = ctypes.py_object(token)
+            with _PUT_LOCK:
+                _OUTSTANDING[token] = (self, index, usr)
+            data = ctypes.c_double(float(value))
+            code = libca.ca_array_put_callback(dbr.DOUBLE, 1, chid, ctypes.byref(data), _on_put_complete, usr)
+            if code != dbr.ECA_NORMAL:
+                with _PUT_LOCK:
+                    _OUTSTANDING.pop(token, None)
+                    self._completed(index, int(code))
+        libca.ca_flush_io()
+        with _PUT_LOCK:
+            if self._left == 0:
+                return True
+        return self._done.wait(timeout)
+
+    def failed(self) -> list[int]:
+        """Indices of the channels whose last put completed with a failure status."""
+        return [i for i, code in enumerate(self.status) if code is not None and code != dbr.ECA_NORMAL]
+
+    def late(self) -> list[int]:
+        """Indices of the channels whose last put has not completed."""
+        return [i for i, code in enumerate(self.status) if code is None]
+
+
+#: Outstanding puts by token, with their batch and channel index; an entry lives
+#: until libca calls back, even after its batch timed out, so the callback never
+#: meets a freed reference.
+_OUTSTANDING: dict[int, tuple[PutBatch, int, ctypes.py_object]] = {}
+_PUT_LOCK = threading.Lock()
+_TOKENS = itertools.count()
+
+
+@ctypes.CFUNCTYPE(None, dbr.event_handler_args)
+def _on_put_complete(args: Any) -> None:
+    """libca's put-completion callback (on a CA thread): record the status in its batch."""
+    with _PUT_LOCK:
+        entry = _OUTSTANDING.pop(args.usr, None)
+        if entry is not None:
+            batch, index, _ = entry
+            batch._completed(index, int(args.status))
 
 
 class Machine:
@@ -145,21 +222,20 @@ class Machine:
         The caller has checked ``values`` against the limits (see ``safety``).
 
         Raises:
-            MachineFault: a PV is disconnected or a put did not complete in time.
+            MachineFault: a PV is disconnected, a put did not complete in time, or
+                the server refused one.
         """
         pvs = [self._pvs[name] for name in self.setpoint_pvs]
         lost = [pv.pvname for pv in pvs if not pv.connected]
         if lost:
             raise MachineFault(f"cannot write, PV disconnected: {lost[:4]}")
-        for pv, value in zip(pvs, values, strict=True):
-            pv.put(float(value), wait=False, use_complete=True)
-        epics.ca.flush_io()
-        deadline = time.monotonic() + self.cfg["write_timeout"]
-        while not all(pv.put_complete for pv in pvs):
-            if time.monotonic() > deadline:
-                late = [pv.pvname for pv in pvs if not pv.put_complete]
-                raise MachineFault(f"setpoint writes not confirmed within {self.cfg['write_timeout']} s: {late[:4]}")
-            time.sleep(0.002)
+        batch = PutBatch([pv.chid for pv in pvs])
+        if not batch.put(values, self.cfg["write_timeout"]):
+            late = [pvs[i].pvname for i in batch.late()]
+            raise MachineFault(f"setpoint writes not confirmed within {self.cfg['write_timeout']} s: {late[:4]}")
+        refused = [pvs[i].pvname for i in batch.failed()]
+        if refused:
+            raise MachineFault(f"the server refused {len(refused)} setpoint write(s): {refused[:4]}")
 
     def wait(self, seconds: float, interruptible: bool = True) -> None:
         """Sleep ``seconds``; if ``interruptible``, raise :class:`Interrupted` as soon as a command arrives."""

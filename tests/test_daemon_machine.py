@@ -1,0 +1,72 @@
+"""The daemon's setpoint write path (``PutBatch``) against the real soft IOC over loopback."""
+
+from __future__ import annotations
+
+import time
+
+import epics
+import numpy as np
+import pytest
+from epics import dbr
+
+from tuner.daemon.machine import PutBatch
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def _channels(names):
+    pvs = [epics.PV(name, auto_monitor=False) for name in names]
+    assert all(pv.wait_for_connection(5.0) for pv in pvs)
+    return pvs
+
+
+def _read(pvs):
+    return np.array([pv.get(use_monitor=False, timeout=5.0) for pv in pvs])
+
+
+@pytest.fixture
+def magnets(ioc):
+    """(setpoint PVs, readback PVs), restored to their starting values afterwards."""
+    sps = _channels([sp for sp, _ in ioc.magnet_pvs])
+    rbs = _channels([rb for _, rb in ioc.magnet_pvs])
+    start = _read(sps)
+    yield sps, rbs
+    epics.caput(ioc.sim("SETTLE_TIME"), 0.0, wait=True)
+    assert PutBatch([pv.chid for pv in sps]).put(start, timeout=10.0)
+
+
+def test_a_batch_writes_every_magnet_and_confirms_each(magnets):
+    sps, rbs = magnets
+    target = _read(sps) + np.linspace(1.0, 2.0, len(sps)) * 1e-3
+    batch = PutBatch([pv.chid for pv in sps])
+    assert batch.put(target, timeout=10.0)
+    assert batch.failed() == [] and batch.late() == []
+    assert batch.status == [dbr.ECA_NORMAL] * len(sps)
+    np.testing.assert_allclose(_read(sps), target, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(_read(rbs), target, rtol=0, atol=1e-9)
+
+
+def test_a_refused_write_is_reported_and_leaves_that_magnet_alone(ioc, magnets):
+    sps, _ = magnets
+    before = _read(sps)
+    target = before + 1e-3
+    target[7] = ioc.settings.kickers.drvh * 1.5  # beyond the drive limit
+    batch = PutBatch([pv.chid for pv in sps])
+    assert batch.put(target, timeout=10.0)
+    assert batch.failed() == [7]
+    after = _read(sps)
+    assert after[7] == pytest.approx(before[7])
+    np.testing.assert_allclose(np.delete(after, 7), np.delete(target, 7), rtol=0, atol=1e-9)
+
+
+def test_completion_waits_for_the_magnets_to_settle(ioc, magnets):
+    sps, rbs = magnets
+    settle = 0.5
+    epics.caput(ioc.sim("SETTLE_TIME"), settle, wait=True)
+    target = _read(sps) + 5.0
+    batch = PutBatch([pv.chid for pv in sps[:5]])
+    t0 = time.monotonic()
+    assert batch.put(target[:5], timeout=10.0)
+    assert time.monotonic() - t0 >= settle
+    np.testing.assert_allclose(_read(rbs[:5]), target[:5], rtol=0, atol=1e-9)
+    assert not PutBatch([pv.chid for pv in sps[:5]]).put(target[:5] - 5.0, timeout=0.05)  # still ramping
