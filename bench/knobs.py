@@ -21,17 +21,17 @@ from pathlib import Path
 for _key in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_key, "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from iocsim.ring import SimulatedRing  # noqa: E402
-from tuner.knobs import KnobSet, build_knobs, eigen_knobs, knob_settings  # noqa: E402
-from tuner.knobs.hessian import (  # noqa: E402
+from iocsim.ring import SimulatedRing
+from tuner.knobs import KnobSet, build_knobs, eigen_knobs, knob_settings
+from tuner.knobs.hessian import (
     finite_difference_hessian,
     full_finite_difference_hessian,
     gauss_newton_hessian,
 )
-from tuner.knobs.optics import corrector_phases, count_crests  # noqa: E402
-from tuner.knobs.plots import knob_wave  # noqa: E402
+from tuner.knobs.optics import corrector_phases, count_crests
+from tuner.knobs.plots import knob_wave
 
 
 def measure(seed: int, state: str) -> dict:

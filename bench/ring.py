@@ -31,10 +31,10 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import at  # noqa: E402
-import numpy as np  # noqa: E402
+import at
+import numpy as np
 
-from iocsim.ring import SimulatedRing  # noqa: E402
+from iocsim.ring import SimulatedRing
 
 
 def _median_time(fn, repeats: int) -> float:

@@ -43,16 +43,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 for _key in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_key, "1")
 
-import numpy as np  # noqa: E402
-from scipy.optimize import minimize  # noqa: E402
+import numpy as np
+from scipy.optimize import minimize
 
-from iocsim.config import load_config  # noqa: E402
-from iocsim.ring import SimulatedRing  # noqa: E402
-from iocsim.surrogate import SURROGATE_DEFAULTS  # noqa: E402
-from iocsim.vbsm import VBSMNoise  # noqa: E402
-from tuner.algorithms import RCDS, KnobScan, Problem, measure_beam_size  # noqa: E402
-from tuner.algorithms.config import algorithm_settings  # noqa: E402
-from tuner.knobs import KnobSet, build_knobs  # noqa: E402
+from iocsim.config import load_config
+from iocsim.ring import SimulatedRing
+from iocsim.surrogate import SURROGATE_DEFAULTS
+from iocsim.vbsm import VBSMNoise
+from tuner.algorithms import RCDS, KnobScan, Problem, measure_beam_size
+from tuner.algorithms.config import algorithm_settings
+from tuner.knobs import KnobSet, build_knobs
 
 METHODS = ("rcds_knobs8", "rcds_magnets81", "scan_knobs8")
 

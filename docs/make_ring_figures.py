@@ -9,12 +9,12 @@ from pathlib import Path
 os.environ.setdefault("MPLBACKEND", "Agg")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import at  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import at
+import matplotlib.pyplot as plt
+import numpy as np
 
-from iocsim.lattice import RingLayout  # noqa: E402
-from iocsim.ring import SimulatedRing  # noqa: E402
+from iocsim.lattice import RingLayout
+from iocsim.ring import SimulatedRing
 
 OUT = Path(__file__).resolve().parent / "figures"
 

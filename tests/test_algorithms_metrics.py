@@ -5,8 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tuner.algorithms import (epsilon_indicator, joint_front_counts, majority_comparison, non_dominated,
-                              power_law_fit, wilson_interval)
+from tuner.algorithms import (
+    epsilon_indicator,
+    joint_front_counts,
+    majority_comparison,
+    non_dominated,
+    power_law_fit,
+    wilson_interval,
+)
 
 
 def test_non_dominated_keeps_equal_points():

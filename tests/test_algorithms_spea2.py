@@ -10,7 +10,6 @@ from tuner.algorithms.config import DEFAULTS
 from tuner.algorithms.spea2 import binary_tournament, environmental_selection, fitness, truncate
 from tuner.algorithms.variation import mutation_value, sbx_value, variate
 
-
 # ---------------------------------------------------------------- fitness and selection
 
 def test_fitness_by_hand():

@@ -12,14 +12,21 @@ from __future__ import annotations
 from collections.abc import Awaitable, Callable
 from typing import Any
 
-from caproto import (AccessRights, ChannelChar, ChannelDouble, ChannelEnum, ChannelInteger,
-                     ChannelString, SkipWrite)
+from caproto import AccessRights, ChannelChar, ChannelDouble, ChannelEnum, ChannelInteger, ChannelString, SkipWrite
 
 #: A put hook: receives the channel and the new value; may return SkipWrite.
 PutHook = Callable[[Any, Any], Awaitable[Any]]
 
-__all__ = ["ReadOnlyDouble", "ReadOnlyInteger", "ReadOnlyString", "ReadOnlyText",
-           "HookedDouble", "HookedEnum", "HookedString", "SkipWrite"]
+__all__ = [
+    "HookedDouble",
+    "HookedEnum",
+    "HookedString",
+    "ReadOnlyDouble",
+    "ReadOnlyInteger",
+    "ReadOnlyString",
+    "ReadOnlyText",
+    "SkipWrite",
+]
 
 
 class _ReadOnly:

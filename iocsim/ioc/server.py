@@ -20,8 +20,15 @@ from typing import Any
 import numpy as np
 from caproto import AlarmSeverity, AlarmStatus, ChannelData, SkipWrite
 
-from iocsim.ioc.channels import (HookedDouble, HookedEnum, HookedString, ReadOnlyDouble, ReadOnlyInteger,
-                                 ReadOnlyString, ReadOnlyText)
+from iocsim.ioc.channels import (
+    HookedDouble,
+    HookedEnum,
+    HookedString,
+    ReadOnlyDouble,
+    ReadOnlyInteger,
+    ReadOnlyString,
+    ReadOnlyText,
+)
 from iocsim.ioc.faults import Faults, KickerDrift
 from iocsim.ioc.magnets import MagnetBank
 from iocsim.ioc.model import ModelWorker, Snapshot
