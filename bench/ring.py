@@ -37,6 +37,11 @@ import numpy as np
 from iocsim.ring import SimulatedRing
 
 
+def _short(x: float) -> str:
+    """``5e-06``, ``3.5e-05``: e-notation without trailing zeros (the JSON keys of the error ranges)."""
+    return f"{x:.1e}".replace(".0e", "e")
+
+
 def _median_time(fn, repeats: int) -> float:
     times = []
     for _ in range(repeats):
@@ -86,7 +91,7 @@ def main(argv: list[str] | None = None) -> dict:
     sur_s = _median_time(fast, 2000)
 
     errors = {}
-    for kick, skew in ((5e-6, 5e-5), (20e-6, 2e-4), (50e-6, 5e-4)):
+    for kick, skew in ((5e-6, 5e-5), (20e-6, 2e-4), (35e-6, 3.5e-4), (50e-6, 5e-4)):
         e_emit, e_size = [], []
         for _ in range(10):
             x = x0 + np.r_[rng.uniform(-kick, kick, 57), rng.uniform(-skew, skew, 24)]
@@ -94,7 +99,7 @@ def main(argv: list[str] | None = None) -> dict:
             sur.set_correctors(x)
             e_emit.append(abs(sur.vertical_emittance() / ring.vertical_emittance() - 1))
             e_size.append(abs(sur.beam_size() / ring.beam_size() - 1))
-        errors[f"{kick:.0e}rad_{skew:.0e}per_m"] = {
+        errors[f"{_short(kick)}rad_{_short(skew)}per_m"] = {
             "emittance_max": float(np.max(e_emit)), "emittance_median": float(np.median(e_emit)),
             "beam_size_max": float(np.max(e_size)), "beam_size_median": float(np.median(e_size)),
         }

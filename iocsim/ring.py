@@ -14,6 +14,7 @@ import copy
 import functools
 import hashlib
 import json
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -23,8 +24,8 @@ import numpy as np
 
 from .cache import cached
 from .config import check_keys, load_config
-from .envelope import Envelope, OrbitSolver, equilibrium, orbit_along, quantum_floor, radiating_elements
 from .coupling_correction import correct_coupling_and_dispersion, coupling_parameters
+from .envelope import Envelope, OrbitSolver, equilibrium, orbit_along, quantum_floor, radiating_elements
 from .errors import BPMErrors, MachineErrors, apply_errors, error_parameters, perfect_bpms
 from .lattice import RingLayout, build_design_lattice, lattice_parameters
 from .orbit_correction import correct_orbit, orbit_parameters, pseudo_inverse, response_matrices
@@ -225,7 +226,7 @@ def check_corrector_values(values: Any, n: int) -> np.ndarray:
         raise ValueError(f"corrector values must be numbers: {exc}") from exc
     if v.shape != (n,):
         raise ValueError(f"expected {n} corrector values (57 kicks then 24 skew quads), got shape {v.shape}")
-    if not np.isfinite(v).all():
+    if not math.isfinite(v.sum()) and not np.isfinite(v).all():  # the sum first: one cheap test in the usual case
         bad = np.flatnonzero(~np.isfinite(v))
         raise ValueError(f"corrector values must be finite; non-finite at index {bad.tolist()}")
     return v

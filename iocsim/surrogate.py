@@ -22,6 +22,7 @@ re-linearises (``relinearise: true``) or raises :class:`SurrogateRangeError`.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -138,6 +139,7 @@ class LinearSurrogate:
         self.reference = x_ref
         self._x, self._dx = x_ref.copy(), np.zeros_like(x_ref)
         self._u = self._offsets.copy()
+        self._principal: float | None = None
 
     # -- corrector access ---------------------------------------------------
     def correctors(self) -> np.ndarray:
@@ -170,19 +172,26 @@ class LinearSurrogate:
                 dx = v - self.reference
         self._x, self._dx = v, dx
         self._u = self._offsets + self._stack @ dx
+        self._principal = None
 
     # -- readings -----------------------------------------------------------
+    def _principal_squares(self) -> float:
+        """``|c + R dx|^2`` at the present setting (computed once per setting)."""
+        if self._principal is None:
+            u = self._u[: self._n_emit]
+            self._principal = float(u @ u)
+        return self._principal
+
     def vertical_emittance(self) -> float:
         """Vertical emittance [m rad] (quadratic model plus the quantum floor)."""
-        u = self._u[: self._n_emit]
-        return float(u @ u) + self.emittance_offset
+        return self._principal_squares() + self.emittance_offset
 
     def beam_size(self) -> float:
         """Projected vertical beam size at the VBSM [m]."""
-        u, n = self._u, self._n_emit
-        emit = float(u[:n] @ u[:n]) + self._emit.rest
-        size2 = self._beta_y * emit + self._s_scale * float(u[n:] @ u[n:])
-        return float(np.sqrt(max(size2, 0.0) + self._size_floor))
+        emit = self._principal_squares() + self._emit.rest
+        s = self._u[self._n_emit :]
+        size2 = self._beta_y * emit + self._s_scale * float(s @ s)
+        return math.sqrt(max(size2, 0.0) + self._size_floor)
 
     def bpm_readings(self, rng: np.random.Generator | None = None) -> np.ndarray:
         """Vertical readings of the ring BPMs [m]."""
