@@ -8,8 +8,8 @@
   ``SO_REUSEPORT``) shares the port with the other server, leaving one of the
   two unreachable.  :func:`bind_tcp` fails instead, before the ring is built.
 * Responses are corked: those produced in one pass of the event loop leave in
-  one TCP send, instead of one send (and one client wake-up) per response,
-  which roughly halves the time a burst of 81 puts takes to confirm.
+  one TCP send, instead of one send (and one client wake-up) per response;
+  that cut the time a burst of 81 puts takes to confirm by about 10% here.
 * Beacons go only to ``EPICS_CAS_BEACON_ADDR_LIST`` (set to the served
   interfaces by the command line unless given), and a beacon that nobody
   receives (no repeater running) is not logged as an error every time.
