@@ -69,4 +69,10 @@ def test_completion_waits_for_the_magnets_to_settle(ioc, magnets):
     assert batch.put(target[:5], timeout=10.0)
     assert time.monotonic() - t0 >= settle
     np.testing.assert_allclose(_read(rbs[:5]), target[:5], rtol=0, atol=1e-9)
-    assert not PutBatch([pv.chid for pv in sps[:5]]).put(target[:5] - 5.0, timeout=0.05)  # still ramping
+    assert not batch.put(target[:5] - 5.0, timeout=0.05)  # still ramping
+    assert batch.late() == [0, 1, 2, 3, 4]
+    epics.caput(ioc.sim("SETTLE_TIME"), 0.0, wait=True)
+    # The timed-out puts complete during this round; their completions must not count for it.
+    assert batch.put(target[:5] + 1.0, timeout=10.0)
+    assert batch.failed() == [] and batch.late() == []
+    np.testing.assert_allclose(_read(rbs[:5]), target[:5] + 1.0, rtol=0, atol=1e-9)

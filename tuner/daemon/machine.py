@@ -59,9 +59,12 @@ class PutBatch:
         self.chids = list(chids)
         self.status: list[int | None] = [None] * len(self.chids)
         self._left = 0
+        self._round = 0
         self._done = threading.Event()
 
-    def _completed(self, index: int, status: int) -> None:
+    def _completed(self, round_: int, index: int, status: int) -> None:
+        if round_ != self._round:  # a late completion of an earlier, timed-out put
+            return
         self.status[index] = status
         self._left -= 1
         if self._left == 0:
@@ -70,21 +73,22 @@ class PutBatch:
     def put(self, values: Sequence[float], timeout: float) -> bool:
         """Put ``values`` (one per channel) and wait for every completion; False if some did not come in time."""
         libca = epics.ca.initialize_libca() if epics.ca.libca is None else epics.ca.libca
-        self.status = [None] * len(self.chids)
-        self._done.clear()
         with _PUT_LOCK:
+            self._round += 1
+            self.status = [None] * len(self.chids)
             self._left = len(self.chids)
+            self._done.clear()
         for index, (chid, value) in enumerate(zip(self.chids, values, strict=True)):
             token = next(_TOKENS)
             usr = ctypes.py_object(token)
             with _PUT_LOCK:
-                _OUTSTANDING[token] = (self, index, usr)
+                _OUTSTANDING[token] = (self, self._round, index, usr)
             data = ctypes.c_double(float(value))
             code = libca.ca_array_put_callback(dbr.DOUBLE, 1, chid, ctypes.byref(data), _on_put_complete, usr)
             if code != dbr.ECA_NORMAL:
                 with _PUT_LOCK:
                     _OUTSTANDING.pop(token, None)
-                    self._completed(index, int(code))
+                    self._completed(self._round, index, int(code))
         libca.ca_flush_io()
         with _PUT_LOCK:
             if self._left == 0:
@@ -100,10 +104,10 @@ class PutBatch:
         return [i for i, code in enumerate(self.status) if code is None]
 
 
-#: Outstanding puts by token, with their batch and channel index; an entry lives
+#: Outstanding puts by token, with their batch, round and channel index; an entry lives
 #: until libca calls back, even after its batch timed out, so the callback never
 #: meets a freed reference.
-_OUTSTANDING: dict[int, tuple[PutBatch, int, ctypes.py_object]] = {}
+_OUTSTANDING: dict[int, tuple[PutBatch, int, int, ctypes.py_object]] = {}
 _PUT_LOCK = threading.Lock()
 _TOKENS = itertools.count()
 
@@ -114,8 +118,8 @@ def _on_put_complete(args: Any) -> None:
     with _PUT_LOCK:
         entry = _OUTSTANDING.pop(args.usr, None)
         if entry is not None:
-            batch, index, _ = entry
-            batch._completed(index, int(args.status))
+            batch, round_, index, _ = entry
+            batch._completed(round_, index, int(args.status))
 
 
 class Machine:
