@@ -20,7 +20,6 @@ Run: ``.venv/bin/python bench/ioc.py [--repeats 30] [--settle-time 0]``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -30,6 +29,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+
+from report import RESULTS, emit  # bench/report.py (scripts run from bench/)
 
 from tests.fixtures.ca_ports import free_port
 from tests.fixtures.ioc import start_ioc, stop_ioc_process
@@ -50,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--settle-time", type=float, default=0.0)
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "ioc.json")
+    parser.add_argument("--out", type=Path, default=RESULTS / "ioc.json")
     args = parser.parse_args(argv)
 
     port = free_port()
@@ -128,9 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         "cpus": os.cpu_count(),
         "load_average": os.getloadavg(),
     }
-    print(json.dumps(report, indent=2))
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2) + "\n")
+    emit(report, "ioc", args.out)
     return 0
 
 

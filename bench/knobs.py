@@ -11,7 +11,6 @@ Run: ``.venv/bin/python bench/knobs.py [--seeds 1 2] [--state corrected] [--full
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import tempfile
@@ -22,6 +21,7 @@ for _key in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_key, "1")
 
 import numpy as np
+from report import emit  # bench/report.py (scripts run from bench/)
 
 from iocsim.ring import SimulatedRing
 from tuner.knobs import KnobSet, build_knobs, eigen_knobs, knob_settings
@@ -164,11 +164,7 @@ def main() -> None:
     }
     if args.full_fd:
         result["full_fd"] = full_fd_check(args.seeds[0], args.state)
-    text = json.dumps(result, indent=2)
-    print(text)
-    out = Path(__file__).resolve().parent / "results" / "knobs.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(text + "\n")
+    emit(result, "knobs")
 
 
 if __name__ == "__main__":

@@ -20,7 +20,6 @@ JSON and writes ``bench/results/ring.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -33,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import at
 import numpy as np
+from report import emit  # bench/report.py (scripts run from bench/)
 
 from iocsim.ring import SimulatedRing
 
@@ -116,10 +116,7 @@ def main(argv: list[str] | None = None) -> dict:
         "surrogate_rel_error": errors,
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "load": os.getloadavg()},
     }
-    out = Path(__file__).resolve().parent / "results" / "ring.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
-    print(json.dumps(result, indent=2))
+    emit(result, "ring")
     return result
 
 

@@ -13,7 +13,6 @@ Prints the JSON and writes ``bench/results/studies.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -24,6 +23,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 for _key in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_key, "1")
+
+from report import emit  # bench/report.py (scripts run from bench/)
 
 from iocsim.config import load_config
 from tuner.studies import ga_genes
@@ -65,11 +66,7 @@ def main() -> None:
                     "load_avg_1min_at_start": round(load_start, 2),
                     "load_avg_1min_at_end": round(os.getloadavg()[0], 2)},
     }
-    text = json.dumps(result, indent=2)
-    print(text)
-    out = Path(__file__).resolve().parent / "results" / "studies.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(text + "\n")
+    emit(result, "studies")
 
 
 if __name__ == "__main__":

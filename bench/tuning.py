@@ -44,6 +44,7 @@ for _key in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_key, "1")
 
 import numpy as np
+from report import emit  # bench/report.py (scripts run from bench/)
 from scipy.optimize import minimize
 
 from iocsim.config import load_config
@@ -200,11 +201,7 @@ def main() -> None:
         machine={"python": platform.python_version(), "cpus": os.cpu_count()},
         wall_s=round(time.perf_counter() - t0, 1),
     )
-    text = json.dumps(result, indent=2)
-    print(text)
-    out = Path(__file__).resolve().parent / "results" / "tuning.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(text + "\n")
+    emit(result, "tuning")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,19 @@
+"""What every benchmark does with its result: print it as JSON and keep it in ``bench/results/``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def emit(result: dict[str, Any], name: str, out: Path | None = None) -> Path:
+    """Print ``result`` as indented JSON and write it to ``out`` (default ``bench/results/<name>.json``)."""
+    text = json.dumps(result, indent=2)
+    print(text)
+    path = out or RESULTS / f"{name}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text + "\n")
+    return path
