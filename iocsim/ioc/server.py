@@ -240,13 +240,13 @@ class SimIOC:
         """Post the readbacks that changed."""
         values = self.bank.output(time.monotonic()) / self.scales
         for index, value in enumerate(values):
-            if value != self._published_rb[index]:
-                self._published_rb[index] = value
-                await post(self.rb[index], float(value))
+            await self._post_readback(index, float(value))
 
     async def _publish_readback(self, index: int, now: float) -> None:
-        """Post the readback of magnet ``index`` if it changed."""
-        value = self.bank.output_of(index, now) / float(self.scales[index])
+        """Post the readback of magnet ``index`` if it changed (the scalar path of a setpoint write)."""
+        await self._post_readback(index, self.bank.output_of(index, now) / float(self.scales[index]))
+
+    async def _post_readback(self, index: int, value: float) -> None:
         if value != self._published_rb[index]:
             self._published_rb[index] = value
             await post(self.rb[index], value)
