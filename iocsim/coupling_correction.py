@@ -13,8 +13,8 @@ vertical kickers and 24 skew quadrupoles, while keeping the vertical orbit:
 * the vertical orbit itself.
 
 Each observable is weighted by its expected measurement noise.  The response
-matrix is that of the design model (the ideal ring, perfect BPMs), computed
-once per process, as the control room's model knows nothing of the errors;
+matrix is that of the design model (the ideal ring, perfect BPMs), kept in
+the on-disk cache (:mod:`iocsim.cache`), as the control room's model knows nothing of the errors;
 each iteration re-measures the machine with noise, so the result is limited
 by BPM resolution and calibration, as on the real machine.
 """
@@ -95,7 +95,6 @@ def _observe(ring: SimulatedRing, p: dict[str, Any], rng: np.random.Generator | 
     eta = (yp - ym) / (dp - dm)
     sigma_c = p["coupling_noise"]
     coupling = _local_coupling(mats, lay.bpms, bpms) + noise((len(lay.bpms), 4), sigma_c)
-    ring._env = None
     sigma_eta = np.sqrt(2) * res / abs(dp - dm)
     return np.concatenate([eta / sigma_eta, coupling.ravel() / sigma_c, y0 / p["weight_orbit_m"]])
 

@@ -57,9 +57,10 @@ def radiating_elements(ring: at.Lattice) -> np.ndarray:
 class OrbitSolver:
     """Newton search of the 6D closed orbit that also yields the transfer matrices.
 
-    Each iteration tracks the reference particle and six offset ones once
-    around the ring, recording them at every element, so that the converged
-    iteration gives the orbit everywhere and, by forward differences, the
+    Each iteration tracks the reference particle and twelve offset ones (one
+    step either side in each coordinate) once around the ring, recording them
+    at every element, so that the converged iteration gives the orbit
+    everywhere and, by central differences, the
     transfer matrix from the start to every element: one tracking call per
     iteration instead of separate orbit, orbit-along and matrix searches.
     The fixed-point condition is pyAT's (``find_orbit6``).

@@ -4,7 +4,7 @@
 individually named magnets so that every one of them can carry its own error
 and become a PV later.  One cell holds the visible-light beam-size monitor
 (VBSM) source point inside its dipole, next to a defocusing quadrupole, and
-four locally matched quadrupoles set beta_x = 4.8 m and beta_y = 15.5 m there;
+eight locally matched quadrupoles set beta_x = 4.8 m and beta_y = 15.5 m there;
 another cell's long drift holds a narrow-gap undulator with three BPMs.
 
 The ring starts at the VBSM source point, so the one-turn quantities the
@@ -161,7 +161,7 @@ def build_design_lattice(section: dict[str, Any] | None = None) -> at.Lattice:
     """Build, match and chromaticity-correct the ideal ring (4D, no radiation).
 
     The tunes are fitted with the QF/QD families, the VBSM betas with the
-    four quadrupoles closest to the source point, and the chromaticity with
+    eight quadrupoles closest to the source point (jointly with the families), and the chromaticity with
     the SF/SD families.  Returns a ring whose element 0 is the VBSM marker.
     """
     p = lattice_parameters(section)

@@ -12,8 +12,8 @@ the vertical emittance an exact quadratic in ``dx``,
 written as ``|c + R dx|^2 + rest`` with ``R = Lambda^1/2 V^T`` from the
 eigen-decomposition of H (negative eigenvalues, all tiny, set to zero), so the
 Gauss-Newton Hessian is ``2 R^T R``.  The beam size is
-``sigma_y^2 = beta_y eps_y(dx) + |s0 + K dx|^2``, with ``beta_y`` at the reference
-(the correctors change it by well under 1e-3); small scale factors make both
+``sigma_y^2 = beta_y eps_y(dx) + |s0 + K dx|^2``, with the design ``beta_y`` at the
+VBSM (the correctors change the machine's by well under 1e-3); small scale factors make both
 exact at the reference point.  One evaluation is a few 81x81 products.
 
 It is valid near the reference: beyond the configured corrector changes it

@@ -53,7 +53,7 @@ def test_magnets_ramp_linearly_and_settle():
     assert bank.settle_deadline(1) == 12.0
     assert list(bank.output(13.0)) == [0.0, 4.0, 0.0]
     bank.set(1, 0.0, now=13.0)  # a new setpoint ramps from where the magnet is
-    assert bank.output(14.0, [1])[0] == pytest.approx(2.0)
+    assert bank.output(14.0)[1] == pytest.approx(2.0)
     for now in (13.0, 13.5, 14.0, 15.0, 16.0):  # the scalar form agrees with the array form
         assert bank.output_of(1, now) == pytest.approx(bank.output(now)[1], abs=1e-15)
 

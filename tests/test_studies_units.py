@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from iocsim.cache import source_fingerprint
 from iocsim.config import ConfigError, load_config
 from iocsim.vbsm import VBSMNoise
 from tuner.algorithms import measure_beam_size, orbit_objective
@@ -133,10 +134,10 @@ def test_cache_keys_follow_the_code(tmp_path, monkeypatch):
     source.write_text("A = 1\n")
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.setattr(cache, "CODE_PACKAGES", ("fppkg",))
-    cache.code_fingerprint.cache_clear()
+    source_fingerprint.cache_clear()
     before = cache.code_fingerprint()
     source.write_text("A = 2\n")
-    cache.code_fingerprint.cache_clear()
+    source_fingerprint.cache_clear()
     assert cache.code_fingerprint() != before
     monkeypatch.undo()
-    cache.code_fingerprint.cache_clear()
+    source_fingerprint.cache_clear()

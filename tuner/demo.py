@@ -21,6 +21,8 @@ from pathlib import Path
 
 import yaml
 
+from tuner.daemon.journal import DATA_DIR_ENV
+
 
 def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
@@ -33,6 +35,7 @@ def _env(port: int, search: list[int]) -> dict[str, str]:
                EPICS_CA_ADDR_LIST=" ".join(f"127.0.0.1:{p}" for p in search), EPICS_CAS_INTF_ADDR_LIST="127.0.0.1",
                EPICS_CAS_AUTO_BEACON_ADDR_LIST="NO", EPICS_CAS_BEACON_ADDR_LIST="127.0.0.1",
                OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    env.pop(DATA_DIR_ENV, None)  # the demo's archives go where its config says, and where it reports them
     return env
 
 

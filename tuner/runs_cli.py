@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
-from tuner.daemon.journal import data_dir, find_run, list_runs
+from tuner.daemon.journal import data_dir, find_run, list_runs, read_records
 from tuner.daemon.settings import daemon_settings
 
 
@@ -14,17 +15,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``tuner runs list|show``."""
     parser = subparsers.add_parser("runs", help="list or show archived tuning runs")
     parser.add_argument("--config", default=None, help="configuration file (its daemon.data_dir is used)")
-    parser.add_argument("--data-dir", default=None, help="archive directory (default: $TUNER_DATA_DIR or config)")
+    parser.add_argument("--data-dir", default=None, help="archive directory (default: $TUNER_DATA_DIR, else the config's)")
     sub = parser.add_subparsers(dest="runs_command", required=True)
     sub.add_parser("list", help="one line per run").set_defaults(func=_list)
     show = sub.add_parser("show", help="details of one run")
     show.add_argument("run", help="run id, unique id prefix, or archive file")
-    show.add_argument("--json", action="store_true", help="print the records as JSON lines")
+    show.add_argument("--json", action="store_true", help="print the archive's records as they are, one JSON per line")
     show.set_defaults(func=_show)
 
 
-def _directory(args: argparse.Namespace):
-    return data_dir(args.data_dir or daemon_settings(args.config)["data_dir"])
+def _directory(args: argparse.Namespace) -> Path:
+    """``--data-dir`` if given, else ``$TUNER_DATA_DIR`` or the configured directory."""
+    if args.data_dir:
+        return Path(args.data_dir).expanduser()
+    return data_dir(daemon_settings(args.config)["data_dir"])
 
 
 def _size(value) -> str:
@@ -53,7 +57,7 @@ def _show(args: argparse.Namespace) -> int:
         print(f"tuner runs show: {exc}", file=sys.stderr)
         return 1
     if args.json:
-        for record in [run.start, *run.evaluations, *run.events, *([run.end] if run.end else [])]:
+        for record in read_records(run.path):
             print(json.dumps(record))
         return 0
     best = run.best()

@@ -45,17 +45,13 @@ class MagnetBank:
         self._duration[index] = self.settle_time
         self.setpoints[index] = value
 
-    def output(self, now: float, indices: list[int] | None = None) -> np.ndarray:
-        """Actual values at time ``now`` of magnets ``indices`` (default all) [SI]."""
-        pick = slice(None) if indices is None else np.asarray(indices, dtype=int)
-        duration, t0 = self._duration[pick], self._t0[pick]
+    def output(self, now: float) -> np.ndarray:
+        """Actual values of all magnets at time ``now`` [SI]."""
         with np.errstate(invalid="ignore", divide="ignore"):
-            fraction = np.clip(np.where(duration > 0, (now - t0) / duration, 1.0), 0.0, 1.0)
-        start = self._start[pick]
-        values = start + (self.setpoints[pick] - start) * fraction
+            fraction = np.clip(np.where(self._duration > 0, (now - self._t0) / self._duration, 1.0), 0.0, 1.0)
+        values = self._start + (self.setpoints - self._start) * fraction
         if self._stuck is not None:
-            stuck = np.arange(len(self))[pick] == self._stuck
-            values[stuck] = self._stuck_value
+            values[self._stuck] = self._stuck_value
         return values
 
     def output_of(self, index: int, now: float) -> float:
@@ -88,7 +84,7 @@ class MagnetBank:
             self._duration[self._stuck] = self.settle_time
             self._stuck = None
         if index is not None:
-            self._stuck_value = float(self.output(now)[index])
+            self._stuck_value = self.output_of(index, now)
             self._stuck = index
 
     @property

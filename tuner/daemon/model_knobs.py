@@ -11,7 +11,6 @@ same model, configuration and code loads the file instead.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import logging
@@ -20,23 +19,16 @@ from pathlib import Path
 from typing import Any
 
 import tuner
+from iocsim.cache import source_fingerprint
 
 log = logging.getLogger("tuner.daemon")
 
 CACHE_DIR = "model-knobs"
 
 
-@functools.lru_cache(maxsize=1)
 def code_fingerprint() -> str:
     """A hash of the source files that build model knobs (``iocsim/*.py``, ``tuner/knobs/*.py``)."""
-    import iocsim
-    import tuner.knobs
-
-    digest = hashlib.sha256()
-    for package in (iocsim, tuner.knobs):
-        for path in sorted(Path(package.__file__).parent.glob("*.py")):
-            digest.update(path.name.encode() + b"\0" + path.read_bytes())
-    return digest.hexdigest()
+    return source_fingerprint("iocsim", "tuner.knobs")
 
 
 def cache_path(data_dir: Path, model: Mapping[str, Any], config: Mapping[str, Any]) -> Path:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import os
@@ -10,24 +9,18 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from iocsim.cache import source_fingerprint
+
 #: Packages whose sources decide a trial's result: ring physics, knobs, algorithms, the studies.
 CODE_PACKAGES = ("iocsim", "tuner.knobs", "tuner.algorithms", "tuner.studies")
 
 
-@functools.lru_cache(maxsize=1)
 def code_fingerprint() -> str:
     """16-hex-digit hash of every ``*.py`` source of :data:`CODE_PACKAGES` (part of each trial's key).
 
     A change to the ring model, the knobs, the GA or the studies code thus never reuses old trials.
     """
-    import importlib
-
-    digest = hashlib.sha256()
-    for name in CODE_PACKAGES:
-        package = Path(importlib.import_module(name).__file__).parent
-        for path in sorted(package.glob("*.py")):
-            digest.update(f"{name}/{path.name}".encode() + b"\0" + path.read_bytes())
-    return digest.hexdigest()[:16]
+    return source_fingerprint(*CODE_PACKAGES)[:16]
 
 
 def trial_key(params: Mapping[str, Any]) -> str:
