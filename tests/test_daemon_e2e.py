@@ -180,9 +180,12 @@ def test_injected_fault_pauses_until_resumed(daemon_factory, ca, fault, words):
 def test_ga_run_reduces_beam_size(daemon_factory, ca):
     daemon_factory(algorithm="GA")
     ca.put("ALGO", "GA")
+    before = ca.setpoints()
     ca.put("CMD", "START")
     ca.wait_state("DONE", timeout=180)
+    # BEST starts at the initial measurement and only falls, so the first check alone could not fail.
     assert float(ca.tuner("BEST", as_string=False)) < float(ca.tuner("INITIAL", as_string=False))
+    assert not np.allclose(ca.setpoints(), before)  # the GA did move the magnets
     assert int(ca.tuner("GA:GEN", as_string=False)) >= 2
     n_eval = int(ca.tuner("NEVAL", as_string=False))
     assert n_eval == int(ca.tuner("NPLAN", as_string=False)) >= 8 * 3  # re-measurements counted in the plan
