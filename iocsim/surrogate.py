@@ -12,8 +12,10 @@ the vertical emittance an exact quadratic in ``dx``,
 written as ``|c + R dx|^2 + rest`` with ``R = Lambda^1/2 V^T`` from the
 eigen-decomposition of H (negative eigenvalues, all tiny, set to zero), so the
 Gauss-Newton Hessian is ``2 R^T R``.  The beam size is
-``sigma_y^2 = beta_y eps_y(dx) + |s0 + K dx|^2``, with the design ``beta_y`` at the
-VBSM (the correctors change the machine's by well under 1e-3); small scale factors make both
+``sigma_y^2 = beta_y eps_y(dx) + |s0 + K dx|^2``, with the vertical mode's ``beta_y``
+at the VBSM held at its value at the reference (``A[2, 2]^2`` of the gauge-fixed
+normal-mode matrix: the magnet errors beat it by a few per cent from the design,
+the correctors change it by well under 1e-3); small scale factors make both
 exact at the reference point.  One evaluation is a few 81x81 products.
 
 It is valid near the reference: beyond the configured corrector changes it
@@ -28,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .config import check_keys
-from .envelope import mode_terms
+from .envelope import gauge_fixed_amatrix, mode_terms
 from .ring import check_corrector_values
 
 if TYPE_CHECKING:
@@ -127,7 +129,7 @@ class LinearSurrogate:
         self._emit = SumOfSquares(scale * (float(t0.r @ t0.r) + rest0), scale * grad, scale * hess)
         self.jacobian, self.residual0 = self._emit.r, self._emit.c
         self.emittance_offset = self._emit.rest + self.quantum_floor
-        self._beta_y = float(ring.beta_y_vbsm)
+        self._beta_y = float(gauge_fixed_amatrix(env0.m66)[0][2, 2] ** 2)
         size2 = float(env0.r66[2, 2])
         other = size2 - self._beta_y * emit0
         self._s_scale = other / float(t0.s @ t0.s) if t0.s @ t0.s > 0 else 1.0
