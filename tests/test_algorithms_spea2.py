@@ -89,9 +89,45 @@ def test_variate_respects_probabilities_and_bounds():
     assert children.shape == parents.shape and children.min() >= 0 and children.max() <= 1
     no_mut = variate(parents, rng, VariationParams(p_var_mut=0.0))
     assert np.array_equal(no_mut[6], parents[6])  # odd one out is not recombined
-    assert np.allclose(no_mut[:6:2] + no_mut[1:6:2], parents[:6:2] + parents[1:6:2])  # SBX keeps the pair mean
+    assert not np.allclose(no_mut[:6], parents[:6])  # every pair was recombined...
+    assert np.allclose(no_mut[:6:2] + no_mut[1:6:2], parents[:6:2] + parents[1:6:2])  # ...keeping the pair mean
     with pytest.raises(ValueError, match="p_var_mut"):
         VariationParams(p_var_mut=1.5)
+
+
+def test_variate_swaps_whole_genes_between_partners():
+    parents = np.random.default_rng(4).random((5, 6))
+    swap_all = VariationParams(p_var_swap=1.0, p_var_recomb=0.0, p_var_mut=0.0)
+    children = variate(parents, np.random.default_rng(0), swap_all)
+    np.testing.assert_array_equal(children[[1, 0, 3, 2, 4]], parents)
+    half = variate(parents, np.random.default_rng(0), VariationParams(p_var_swap=0.5, p_var_recomb=0.0, p_var_mut=0.0))
+    kept = half[:4] == parents[:4]
+    assert kept.any() and not kept.all()  # some genes swapped, some not
+    np.testing.assert_array_equal(np.where(kept, half[:4], parents[[1, 0, 3, 2]]), half[:4])
+
+
+def test_variate_matches_the_one_variable_operators_draw_for_draw():
+    """The vectorised operators give what SBX and mutation give gene by gene, on the documented stream."""
+    parents = np.random.default_rng(5).random((4, 3))
+    params = VariationParams(p_var_recomb=0.5, p_var_mut=0.5)
+    children = variate(parents, np.random.default_rng(1), params)
+    draws = np.random.default_rng(1)
+    pair_on = draws.random(2) <= params.p_indiv_recomb
+    cross, u_sbx = draws.random((2, 3)) < params.p_var_recomb, draws.random((2, 3))
+    expected = parents.copy()
+    for p in range(2):
+        for g in range(3):
+            if pair_on[p] and cross[p, g]:
+                expected[2 * p, g], expected[2 * p + 1, g] = sbx_value(parents[2 * p, g], parents[2 * p + 1, g],
+                                                                      u_sbx[p, g], params.eta_recomb)
+    chosen = draws.random(4) <= params.p_indiv_mut
+    hit, u_mut = draws.random((4, 3)) < params.p_var_mut, draws.random((4, 3))
+    for i in range(4):
+        for g in range(3):
+            if chosen[i] and hit[i, g]:
+                expected[i, g] = mutation_value(expected[i, g], u_mut[i, g], params.eta_mut)
+    assert cross.any() and not cross.all() and hit.any() and not hit.all()
+    np.testing.assert_allclose(children, expected, rtol=0, atol=1e-15)
 
 
 # ---------------------------------------------------------------- the algorithm
