@@ -49,7 +49,7 @@ from scipy.optimize import minimize
 
 from iocsim.config import load_config
 from iocsim.ring import SimulatedRing
-from iocsim.surrogate import SURROGATE_DEFAULTS
+from iocsim.surrogate import SURROGATE_DEFAULTS, range_limits
 from iocsim.vbsm import VBSMNoise
 from tuner.algorithms import RCDS, KnobScan, Problem, measure_beam_size
 from tuner.algorithms.config import algorithm_settings
@@ -148,8 +148,7 @@ def trial(seed: int, args: argparse.Namespace, cfg: dict[str, Any]) -> dict[str,
         ks = magnets if name == "rcds_magnets81" else knobs8
         problem = Problem.symmetric(args.range_k15 * ks.k15)
         if args.model == "surrogate":
-            limits = np.where(np.arange(ks.vectors.shape[0]) < len(ring.kicker_names),
-                              validated["max_kick_change_rad"], validated["max_skew_change_per_m"])
+            limits = range_limits(validated, len(ring.kicker_names), ks.vectors.shape[0])
             out[name + "_box_over_validated"] = round(float((box_excursion(ks, np.asarray(problem.upper)) / limits).max()), 2)
         x0 = np.zeros(ks.count)
         if name.startswith("rcds"):

@@ -25,6 +25,7 @@ re-linearises (``relinearise: true``) or raises :class:`SurrogateRangeError`.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -44,6 +45,12 @@ SURROGATE_DEFAULTS: dict[str, Any] = {
     "max_skew_change_per_m": 5e-4,
     "relinearise": False,
 }
+
+
+def range_limits(options: Mapping[str, Any], n_kickers: int, n_correctors: int) -> np.ndarray:
+    """Per-corrector validated change from the ``ring.surrogate`` options: kicks [rad] first, then skews [1/m]."""
+    return np.where(np.arange(n_correctors) < n_kickers, options["max_kick_change_rad"],
+                    options["max_skew_change_per_m"]).astype(float)
 
 
 class SurrogateRangeError(ValueError):
@@ -82,10 +89,7 @@ class LinearSurrogate:
         self.quantum_floor = ring.quantum_floor
         self._nk = len(ring.kicker_names)
         self._bpm_resolution = ring.errors.bpms.resolution
-        self._limits = np.where(
-            np.arange(len(self.corrector_names)) < self._nk,
-            self.options["max_kick_change_rad"], self.options["max_skew_change_per_m"],
-        )
+        self._limits = range_limits(self.options, self._nk, len(self.corrector_names))
         self._linearise()
 
     def _probe(self) -> tuple[Any, np.ndarray, np.ndarray]:

@@ -20,8 +20,10 @@ def test_exact_at_the_linearisation_point(ring_seed1, ring_surrogate):
     np.testing.assert_allclose(s.undulator_bpm_readings(), ring_seed1.undulator_bpm_readings(), atol=1e-12)
 
 
-@pytest.mark.parametrize("kick, skew, tol, orbit_tol", [(20e-6, 2e-4, 0.005, 2e-7), (50e-6, 5e-4, 0.02, 1e-6)])
-def test_within_tolerance_of_the_full_model(ring_seed1, ring_surrogate, kick, skew, tol, orbit_tol):
+# At the edge the emittance is not within 1% in every draw (docs/ring.md); the beam size is.
+@pytest.mark.parametrize("kick, skew, emit_tol, size_tol, orbit_tol",
+                         [(20e-6, 2e-4, 0.005, 0.005, 2e-7), (50e-6, 5e-4, 0.02, 0.01, 1e-6)])
+def test_within_tolerance_of_the_full_model(ring_seed1, ring_surrogate, kick, skew, emit_tol, size_tol, orbit_tol):
     ring, s = ring_seed1, ring_surrogate
     x0 = ring.correctors()
     rng = np.random.default_rng(42)
@@ -35,7 +37,8 @@ def test_within_tolerance_of_the_full_model(ring_seed1, ring_surrogate, kick, sk
             np.testing.assert_allclose(s.undulator_bpm_readings(), ring.undulator_bpm_readings(), atol=orbit_tol)
     finally:
         ring.set_correctors(x0)
-    assert np.max(np.abs(errors)) < tol
+    errors = np.abs(errors)
+    assert errors[:, 0].max() < emit_tol and errors[:, 1].max() < size_tol
 
 
 def test_hessian_is_the_gauss_newton_form(ring_surrogate):

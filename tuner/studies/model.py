@@ -62,13 +62,11 @@ class TunedLattice:
 
     def __init__(self, seed: int, state: str, model: str, validity: str, config: Mapping[str, Any] | None) -> None:
         from iocsim.ring import SimulatedRing
-        from iocsim.surrogate import SURROGATE_DEFAULTS
+        from iocsim.surrogate import SURROGATE_DEFAULTS, range_limits
 
         ring = SimulatedRing(seed, state, config=config)
         options = dict(SURROGATE_DEFAULTS, **(load_config(config)["ring"].get("surrogate") or {}))
-        nk = len(ring.kicker_names)
-        self.limits = np.where(np.arange(len(ring.corrector_names)) < nk, options["max_kick_change_rad"],
-                               options["max_skew_change_per_m"])
+        self.limits = range_limits(options, len(ring.kicker_names), len(ring.corrector_names))
         if model == "full":
             self.model = ring
         elif validity == "relinearise":
