@@ -8,6 +8,7 @@ import pytest
 import yaml
 
 from tests.fixtures.studies import tiny_config
+from tuner.algorithms.metrics import majority_comparison
 from tuner.cli import main
 from tuner.studies import ga_genes, spectrum
 from tuner.studies.executor import Execution
@@ -41,11 +42,13 @@ def test_ga_genes_dask_matches_single_process_and_resumes(study_out):
     assert on_dask["tables"] == resumed["tables"]
     narrow = resumed["tables"]["narrow"]
     assert narrow["trials"] == 2 and len(narrow["fraction"]) == 3
+    genes = narrow["gene_sets"]
+    runs = [r["runs"]["narrow"] for r in trial_results(serial_dir / "ga-genes").values()]
     for a in range(3):
         for b in range(3):
-            if a != b:  # wins of a over b plus wins of b over a plus ties make all trials
-                total = (narrow["fraction"][a][b] + narrow["fraction"][b][a]) * 2 + narrow["ties"][a][b]
-                assert total == pytest.approx(2)
+            if a != b:  # each cell is the comparison of row a's and column b's final populations, trial by trial
+                cmp = majority_comparison([(r[genes[a]]["final_true"], r[genes[b]]["final_true"]) for r in runs])
+                assert (narrow["fraction"][a][b], narrow["ties"][a][b]) == (cmp["fraction"], cmp["ties"])
     wide = resumed["tables"]["wide"]
     assert wide["max_range_ratio"]["magnets81"] > narrow["max_range_ratio"]["magnets81"]
     out = serial_dir / "ga-genes"
