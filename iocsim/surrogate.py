@@ -14,7 +14,7 @@ eigen-decomposition of H (negative eigenvalues, all tiny, set to zero), so the
 Gauss-Newton Hessian is ``2 R^T R``.  The beam size is
 ``sigma_y^2 = beta_y eps_y(dx) + |s0 + K dx|^2``, with the vertical mode's ``beta_y``
 at the VBSM held at its value at the reference (``A[2, 2]^2`` of the gauge-fixed
-normal-mode matrix: the magnet errors beat it by a few per cent from the design,
+normal-mode matrix: the magnet errors beat it by about 2e-3 from the design,
 the correctors change it by well under 1e-3); small scale factors make both
 exact at the reference point.  One evaluation is a few 81x81 products.
 

@@ -182,7 +182,8 @@ def test_resampling_schedule_once_every_seven_generations():
         for ind in opt.archive:
             first_phase.setdefault(id(ind), (opt.generation, ind.countdown + 1))
     assert extra[0] == 0 and sum(extra) == opt.resamples > 0
-    assert set(p for _, p in first_phase.values()) <= set(range(1, 8)) and len(set(p for _, p in first_phase.values())) > 3
+    phases = {p for _, p in first_phase.values()}
+    assert phases <= set(range(1, 8)) and len(phases) > 3
     for ind in opt.archive:
         assert 1 <= ind.countdown + 1 <= 7
 
