@@ -3,10 +3,17 @@
 from __future__ import annotations
 
 import json
+import os
+import platform
 from pathlib import Path
 from typing import Any
 
 RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def machine() -> dict[str, Any]:
+    """The facts about this machine a timing depends on: Python version, CPU count, load average."""
+    return {"python": platform.python_version(), "cpus": os.cpu_count(), "load": os.getloadavg()}
 
 
 def emit(result: dict[str, Any], name: str, out: Path | None = None) -> Path:

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -32,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import at
 import numpy as np
-from report import emit  # bench/report.py (scripts run from bench/)
+from report import emit, machine  # bench/report.py (scripts run from bench/)
 
 from iocsim.ring import SimulatedRing
 
@@ -114,7 +113,7 @@ def main(argv: list[str] | None = None) -> dict:
         "surrogate_speedup": full_s / sur_s,
         "surrogate_build_s": build_s,
         "surrogate_rel_error": errors,
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "load": os.getloadavg()},
+        "machine": machine(),
     }
     emit(result, "ring")
     return result

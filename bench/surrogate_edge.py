@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -30,7 +29,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np
-from report import emit  # bench/report.py (scripts run from bench/)
+from report import emit, machine  # bench/report.py (scripts run from bench/)
 
 RANGES = ((35e-6, 3.5e-4), (50e-6, 5e-4))
 
@@ -81,7 +80,7 @@ def main(argv: list[str] | None = None) -> dict:
         "draws": args.draws,
         "rings": rings,
         "worst": worst,
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "load": os.getloadavg()},
+        "machine": machine(),
     }
     emit(result, "surrogate_edge")
     return result

@@ -176,7 +176,7 @@ def build_design_lattice(section: dict[str, Any] | None = None) -> at.Lattice:
                            p["harmonic_number"], p["energy_ev"]))
     ring = at.Lattice(els, name="CESR-like", energy=p["energy_ev"], periodicity=1)
     _number(ring)
-    start = [i for i, e in enumerate(ring) if e.FamName == "VBSM"][0]
+    start = next(i for i, e in enumerate(ring) if e.FamName == "VBSM")
     ring = ring.rotate(start)
     ring.disable_6d()
     _match(ring, p)

@@ -32,7 +32,7 @@ def response_matrices(
     ring4: at.Lattice, bpms: np.ndarray, hcors: np.ndarray, vkicks: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Analytic horizontal (BPM x HCOR) and vertical (BPM x VKICK) orbit responses [m/rad]."""
-    _, bd, ld = at.get_optics(ring4, refpts=range(len(ring4) + 1))
+    _, _, ld = at.get_optics(ring4, refpts=range(len(ring4) + 1))
     qx, qy = ld.mu[-1, :2] / (2 * np.pi)
     alpha_c = at.get_mcf(ring4)
     circ = ring4.circumference

@@ -8,8 +8,14 @@
 """
 
 from .measurement import Measurement, average_beam_size, measure_beam_size, orbit_objective
-from .metrics import (epsilon_indicator, joint_front_counts, majority_comparison, non_dominated, power_law_fit,
-                      wilson_interval)
+from .metrics import (
+    epsilon_indicator,
+    joint_front_counts,
+    majority_comparison,
+    non_dominated,
+    power_law_fit,
+    wilson_interval,
+)
 from .problem import Optimizer, Problem
 from .rcds import RCDS, KnobScan
 from .spea2 import SPEA2

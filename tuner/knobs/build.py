@@ -79,7 +79,7 @@ def build_knobs(model: Any, *, config: Mapping[str, Any] | str | None = None,
         "method": "gauss-newton",
         "model_emittance_m_rad": float(surrogate.vertical_emittance()),
         "code_version": code_version(),
-        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
     }
     facts.update(provenance or {})
     return eigen_knobs(gauss_newton_hessian(surrogate), names, settings, phases=phases, provenance=facts)

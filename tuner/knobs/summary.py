@@ -18,13 +18,13 @@ def summary(ks: KnobSet, rows: int | None = None) -> str:
         f"{u}: {', '.join(f'{s:g}' for s in sorted(set(ks.scales[unit_of == u])))}" for u in sorted(set(unit_of))
     )
     lines = [
-        f"knob set: {ks.kind}, {ks.count} knobs over {len(ks.corrector_names)} correctors "
-        f"({int(kick.sum())} kickers, {int((~kick).sum())} others); default count {ks.default_count}",
-        f"model: seed {prov.get('model_seed')}, state {prov.get('model_state')}, method {prov.get('method')}, "
-        f"emittance {_pm(prov.get('model_emittance_m_rad'))} pm",
+        (f"knob set: {ks.kind}, {ks.count} knobs over {len(ks.corrector_names)} correctors "
+         f"({int(kick.sum())} kickers, {int((~kick).sum())} others); default count {ks.default_count}"),
+        (f"model: seed {prov.get('model_seed')}, state {prov.get('model_state')}, method {prov.get('method')}, "
+         f"emittance {_pm(prov.get('model_emittance_m_rad'))} pm"),
         f"code {prov.get('code_version')}, created {prov.get('created')}",
-        f"scaled unit per family [{scaling}]; step rule: k15 raises emittance by "
-        f"{ks.step_rule.emittance_increase * 1e12:g} pm, step = {ks.step_rule.step_fraction:.4g} * k15",
+        (f"scaled unit per family [{scaling}]; step rule: k15 raises emittance by "
+         f"{ks.step_rule.emittance_increase * 1e12:g} pm, step = {ks.step_rule.step_fraction:.4g} * k15"),
     ]
     if ks.spectrum.size and ks.spectrum[0] > 0:
         positive = ks.spectrum[ks.spectrum > 0]

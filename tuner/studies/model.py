@@ -84,10 +84,9 @@ class TunedLattice:
     def evaluate(self, changes: np.ndarray, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Noiseless beam sizes [m] (k,) and undulator readings [m] (k x 3) of ``changes`` (k x 81) from the start."""
         changes = np.atleast_2d(changes)
-        self.max_range_ratio = max(self.max_range_ratio, float(np.max(np.abs(changes) / self.limits)))
         sizes, orbits = np.empty(len(changes)), []
         for i, change in enumerate(changes):
-            self.model.set_correctors(self.start + change)
+            self.set_change(change)
             sizes[i] = self.model.beam_size()
             orbits.append(self.model.undulator_bpm_readings(rng))
         return sizes, np.array(orbits, dtype=float)
