@@ -5,13 +5,27 @@ reference setting of the correctors by central finite differences (two full
 evaluations per corrector): the principal residual ``r = r0 + J dx``, the
 vertical-mode rows ``a_i = a_i0 + G_i dx`` (the diffusion remainders S_i held
 at the reference), and the beam-size residual ``s = s0 + K dx``.  That makes
-the vertical emittance an exact quadratic in ``dx``,
+the *linear* vertical emittance, the part of eps_y of second order in the
+coupling and vertical dispersion the correctors drive, an exact quadratic
 
-    eps_y(dx) = e0 + 2 g.dx + dx.H.dx,   H = J^T J + sum_i G_i^T S_i G_i,
+    p(dx) = p0 + 2 g.dx + dx.H.dx,   H = J^T J + sum_i G_i^T S_i G_i,
 
 written as ``|c + R dx|^2 + rest`` with ``R = Lambda^1/2 V^T`` from the
 eigen-decomposition of H (negative eigenvalues, all tiny, set to zero), so the
-Gauss-Newton Hessian is ``2 R^T R``.  The beam size is
+Gauss-Newton Hessian is ``2 R^T R``.
+
+Near the sum resonance (Qx + Qy = 20.08) the coupling mixes the modes by a
+hyperbolic rotation ``tanh 2 theta = |C+| / Delta+``, and the vertical mode
+takes ``eps_y = eps_0 sinh^2 theta`` of the uncoupled horizontal emittance
+``eps_0 = eps_a - eps_b`` (the sum resonance keeps that difference).  The
+linear residual is the first term ``eps_0 u^2 / 4`` (``u = tanh 2 theta``) of
+
+    eps_y = (eps_0 / 2) ((1 - 4 p / eps_0)^-1/2 - 1) = p + 3 p^2 / eps_0 + ...,
+
+which :func:`~iocsim.sum_resonance.mode_mixing` applies: 1-2% where a change
+raises eps_y several hundred times, it halves the error at the edge of the
+range; the sextupoles' feed-down of the squared vertical orbit, which moves
+the tunes, is the most of what is left (``docs/ring.md``).  The beam size is
 ``sigma_y^2 = beta_y eps_y(dx) + |s0 + K dx|^2``, with the vertical mode's ``beta_y``
 at the VBSM held at its value at the reference (``A[2, 2]^2`` of the gauge-fixed
 normal-mode matrix: the magnet errors beat it by about 2e-3 from the design,
@@ -33,6 +47,7 @@ import numpy as np
 from .config import check_keys
 from .envelope import gauge_fixed_amatrix, mode_terms
 from .ring import check_corrector_values
+from .sum_resonance import StopbandError, mode_mixing, unmix
 
 if TYPE_CHECKING:
     from .ring import SimulatedRing
@@ -75,9 +90,11 @@ class LinearSurrogate:
     """Linear-response model of ``ring`` around its current correctors.
 
     Has the reading methods of :class:`~iocsim.ring.SimulatedRing`.  The
-    emittance is ``|residual0 + jacobian @ dx|^2 + emittance_offset`` with
-    ``jacobian`` (81 x 81), so the Gauss-Newton Hessian is
-    ``2 jacobian.T @ jacobian``.
+    linear emittance is ``|residual0 + jacobian @ dx|^2 + linear_offset`` with
+    ``jacobian`` (81 x 81), so its Gauss-Newton Hessian is
+    ``2 jacobian.T @ jacobian``; the vertical emittance is its
+    :func:`mode_mixing` (larger by ``3 p / eps_0``, under 1e-3 near the
+    reference) plus the quantum floor.
     """
 
     def __init__(self, ring: SimulatedRing, **options: Any):
@@ -128,11 +145,12 @@ class LinearSurrogate:
         rest0 = float(np.einsum("nij,njk,nik->", t0.a, srest, t0.a))
         grad = jr_.T @ t0.r + np.einsum("jnab,nbc,nac->j", g, srest, t0.a, optimize=True)
         hess = jr_.T @ jr_ + np.einsum("jnab,nbc,knac->jk", g, srest, g, optimize=True)
-        emit0 = float(env0.mode_emittances[1])
-        scale = emit0 / (float(t0.r @ t0.r) + rest0)
+        eps_a, emit0 = float(env0.mode_emittances[0]), float(env0.mode_emittances[1])
+        self.uncoupled_emittance = eps_a - emit0
+        scale = unmix(emit0, self.uncoupled_emittance) / (float(t0.r @ t0.r) + rest0)
         self._emit = SumOfSquares(scale * (float(t0.r @ t0.r) + rest0), scale * grad, scale * hess)
         self.jacobian, self.residual0 = self._emit.r, self._emit.c
-        self.emittance_offset = self._emit.rest + self.quantum_floor
+        self.linear_offset = self._emit.rest
         self._beta_y = float(gauge_fixed_amatrix(env0.m66)[0][2, 2] ** 2)
         size2 = float(env0.r66[2, 2])
         other = size2 - self._beta_y * emit0
@@ -145,7 +163,7 @@ class LinearSurrogate:
         self.reference = x_ref
         self._x, self._dx = x_ref.copy(), np.zeros_like(x_ref)
         self._u = self._offsets.copy()
-        self._principal: float | None = None
+        self._emittance = emit0
 
     # -- corrector access ---------------------------------------------------
     def correctors(self) -> np.ndarray:
@@ -176,27 +194,28 @@ class LinearSurrogate:
                 self._ring.set_correctors(v)
                 self._linearise()
                 dx = v - self.reference
-        self._x, self._dx = v, dx
-        self._u = self._offsets + self._stack @ dx
-        self._principal = None
+        u = self._offsets + self._stack @ dx
+        principal = u[: self._n_emit]
+        try:
+            emittance = mode_mixing(float(principal @ principal) + self.linear_offset, self.uncoupled_emittance)
+        except StopbandError as exc:
+            raise SurrogateRangeError(str(exc)) from exc
+        self._x, self._dx, self._u, self._emittance = v, dx, u, emittance
 
     # -- readings -----------------------------------------------------------
-    def _principal_squares(self) -> float:
-        """``|c + R dx|^2`` at the present setting (computed once per setting)."""
-        if self._principal is None:
-            u = self._u[: self._n_emit]
-            self._principal = float(u @ u)
-        return self._principal
+    def linear_emittance(self) -> float:
+        """The vertical emittance to lowest order in the coupling [m rad]: ``|c + R dx|^2 + rest``."""
+        u = self._u[: self._n_emit]
+        return float(u @ u) + self.linear_offset
 
     def vertical_emittance(self) -> float:
-        """Vertical emittance [m rad] (quadratic model plus the quantum floor)."""
-        return self._principal_squares() + self.emittance_offset
+        """Vertical emittance [m rad]: :func:`mode_mixing` of the linear one, plus the quantum floor."""
+        return self._emittance + self.quantum_floor
 
     def beam_size(self) -> float:
         """Projected vertical beam size at the VBSM [m]."""
-        emit = self._principal_squares() + self._emit.rest
         s = self._u[self._n_emit :]
-        size2 = self._beta_y * emit + self._s_scale * float(s @ s)
+        size2 = self._beta_y * self._emittance + self._s_scale * float(s @ s)
         return math.sqrt(max(size2, 0.0) + self._size_floor)
 
     def bpm_readings(self, rng: np.random.Generator | None = None) -> np.ndarray:

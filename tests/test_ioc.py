@@ -211,7 +211,7 @@ def test_drift_changes_the_beam_but_not_the_readbacks(ioc, initial):
     assert abs(drifted - before) > 1e-3 * before
     assert [get(rb) for _, rb in ioc.magnet_pvs[:5]] == pytest.approx(initial[:5])
     put(ioc.sim("CLEAR_FAULTS"), "CLEAR")  # a recomputation already running may land first
-    wait_until(lambda: true_size(ioc) == pytest.approx(before, rel=1e-6), timeout=5.0)
+    wait_until(lambda: true_size(ioc) == pytest.approx(before, rel=1e-6, abs=0), timeout=5.0)
 
 
 def test_a_second_ioc_on_a_served_port_refuses_to_start(ioc):
@@ -267,10 +267,10 @@ def test_the_ioc_exits_when_its_parent_dies(output):
 def test_the_same_seed_gives_the_same_machine(ioc, spare_ioc):
     twin = spare_ioc(seed=1)
     assert get(twin.sim("TOKEN")) == twin.token
-    assert get(twin.sim("SIGY_TRUE")) == pytest.approx(true_size(ioc), rel=1e-6)
-    assert get(twin.sim("EMITTANCE")) == pytest.approx(get(ioc.sim("EMITTANCE")), rel=1e-5)
+    assert get(twin.sim("SIGY_TRUE")) == pytest.approx(true_size(ioc), rel=1e-6, abs=0)
+    assert get(twin.sim("EMITTANCE")) == pytest.approx(get(ioc.sim("EMITTANCE")), rel=1e-5, abs=0)
     assert [get(rb) for _, rb in twin.magnet_pvs] == pytest.approx([get(rb) for _, rb in ioc.magnet_pvs])
     other = spare_ioc(seed=2)
-    assert get(other.sim("SIGY_TRUE")) != pytest.approx(true_size(ioc), rel=1e-3)
+    assert get(other.sim("SIGY_TRUE")) != pytest.approx(true_size(ioc), rel=1e-3, abs=0)
     assert stop_ioc_process(other.process) == 0
     assert "iocsim stopped" in other.process.final_output

@@ -42,15 +42,15 @@ def test_knob1_is_a_betatron_wave_with_about_qy_crests(ring_knobs):
     assert abs(count_crests(turns, strength) - VERTICAL_TUNE) <= 1
 
 
-def _symmetric_increase(model, dx):
+def _symmetric_increase(model, dx, read=lambda m: m.vertical_emittance()):
     """Quadratic part of the emittance change along dx: mean of +dx and -dx minus the origin."""
     origin = np.array(model.correctors())
     try:
-        e0 = model.vertical_emittance()
+        e0 = read(model)
         model.set_correctors(origin + dx)
-        ep = model.vertical_emittance()
+        ep = read(model)
         model.set_correctors(origin - dx)
-        em = model.vertical_emittance()
+        em = read(model)
     finally:
         model.set_correctors(origin)
     return 0.5 * (ep + em) - e0
@@ -59,10 +59,13 @@ def _symmetric_increase(model, dx):
 def test_15_pm_rule_holds_in_the_model(ring_knobs, knobs_surrogate, knobs_ring):
     for j in range(4):  # knobs whose k15 stays inside the surrogate's validated range
         dx = ring_knobs.k15[j] * ring_knobs.vectors[:, j]
-        assert _symmetric_increase(knobs_surrogate, dx) == pytest.approx(15e-12, rel=1e-6)
+        linear = _symmetric_increase(knobs_surrogate, dx, lambda m: m.linear_emittance())
+        assert linear == pytest.approx(15e-12, rel=1e-6, abs=0)
+        # the mode mixing adds 3 p / eps_0 (p0 about 9 pm here) and a little more: about 1e-3
+        assert _symmetric_increase(knobs_surrogate, dx) == pytest.approx(15e-12, rel=3e-3, abs=0)
     for j in range(8):  # the full ring is not exactly quadratic: within 0.6% for seed 1 (docs/knobs.md)
         dx = ring_knobs.k15[j] * ring_knobs.vectors[:, j]
-        assert _symmetric_increase(knobs_ring, dx) == pytest.approx(15e-12, rel=0.02)
+        assert _symmetric_increase(knobs_ring, dx) == pytest.approx(15e-12, rel=0.02, abs=0)
     np.testing.assert_allclose(ring_knobs.step_sizes, 2 / 7 * ring_knobs.k15)
 
 
@@ -86,12 +89,20 @@ def test_gauss_newton_matches_finite_differences_on_the_full_ring(ring_knobs, kn
     assert abs(fd_vectors[0, -1]) > 0.999
 
 
-def test_full_finite_difference_hessian_reproduces_2jtj_on_the_surrogate(knobs_surrogate, ring_knobs):
-    steps = np.where(np.array(ring_knobs.corrector_units) == "rad", 2e-5, 2e-4)
-    fd = full_finite_difference_hessian(knobs_surrogate, steps)
-    gn = gauss_newton_hessian(knobs_surrogate)
+def test_full_finite_difference_hessian_reproduces_the_surrogates_own(knobs_surrogate, ring_knobs):
+    """FD Hessian of the surrogate's emittance S(p) against S' 2 J^T J + S'' grad p grad p^T at the reference."""
+    s = knobs_surrogate
+    # small steps: S(p) is not a quadratic, and its fourth derivative would show at the knobs' 2e-5 rad
+    steps = np.where(np.array(ring_knobs.corrector_units) == "rad", 2e-7, 2e-6)
+    fd = full_finite_difference_hessian(s, steps)
+    gn = gauss_newton_hessian(s)
+    x = 4 * s.linear_emittance() / s.uncoupled_emittance
+    slope, curve = (1 - x) ** -1.5, 6 / s.uncoupled_emittance * (1 - x) ** -2.5
+    grad_p = 2 * s.jacobian.T @ s.residual0
+    exact = slope * gn + curve * np.outer(grad_p, grad_p)
     scaled = np.outer(ring_knobs.scales, ring_knobs.scales)
-    np.testing.assert_allclose(fd * scaled, gn * scaled, atol=1e-6 * np.abs(gn * scaled).max())
+    np.testing.assert_allclose(fd * scaled, exact * scaled, atol=1e-6 * np.abs(gn * scaled).max())
+    assert np.abs((exact - gn) * scaled).max() > 1e-5 * np.abs(gn * scaled).max()  # the mixing is seen
 
 
 def test_saved_set_loads_against_the_ring_and_refuses_another(ring_knobs, knobs_ring, tmp_path):

@@ -71,7 +71,7 @@ def test_scaling_maps_vectors_back_to_physical_units(knobs, settings):
 def test_k15_and_step_follow_the_15_pm_rule(knobs, hessian):
     for j in range(8):
         dx = knobs.k15[j] * knobs.vectors[:, j]
-        assert 0.5 * dx @ hessian @ dx == pytest.approx(15e-12, rel=1e-9)
+        assert 0.5 * dx @ hessian @ dx == pytest.approx(15e-12, rel=1e-9, abs=0)
     np.testing.assert_allclose(knobs.step_sizes, knobs.k15 * 2 / 7)
 
 

@@ -25,9 +25,9 @@ def test_emittance_matches_ohmi_envelope():
             env = ring.envelope()
             emit0, beamdata = _ohmi(ring)
             np.testing.assert_allclose(env.mode_emittances[:2], beamdata.mode_emittances[:2], rtol=1e-6)
-            assert ring.horizontal_emittance() == pytest.approx(beamdata.mode_emittances[0], rel=1e-6)
-            assert env.r66[2, 2] == pytest.approx(emit0.r66[2, 2], rel=1e-6)
-            assert ring.vertical_emittance() == pytest.approx(beamdata.mode_emittances[1] + ring.quantum_floor, rel=1e-6)
+            assert ring.horizontal_emittance() == pytest.approx(beamdata.mode_emittances[0], rel=1e-6, abs=0)
+            assert env.r66[2, 2] == pytest.approx(emit0.r66[2, 2], rel=1e-6, abs=0)
+            assert ring.vertical_emittance() == pytest.approx(beamdata.mode_emittances[1] + ring.quantum_floor, rel=1e-6, abs=0)
             np.testing.assert_allclose(env.orbit, emit0.orbit6, atol=1e-12)
     finally:
         ring.set_correctors(x0)
@@ -37,7 +37,7 @@ def test_beam_size_includes_dispersion_and_tilt(ring_seed1):
     ring = ring_seed1
     env = ring.envelope()
     from_emittance_only = np.sqrt(ring.vertical_emittance() * 15.5)
-    assert ring.beam_size() == pytest.approx(np.sqrt(env.r66[2, 2] + ring.quantum_floor * ring.beta_y_vbsm))
+    assert ring.beam_size() == pytest.approx(np.sqrt(env.r66[2, 2] + ring.quantum_floor * ring.beta_y_vbsm), abs=0)
     assert ring.beam_size() > 0.9 * from_emittance_only
 
 

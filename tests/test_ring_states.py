@@ -55,5 +55,5 @@ def test_same_seed_same_ring_and_different_seed_differs():
 
 def test_ideal_ring_sits_on_the_quantum_floor():
     ideal = SimulatedRing(0, "ideal")
-    assert ideal.vertical_emittance() == pytest.approx(ideal.quantum_floor, rel=1e-3)
+    assert ideal.vertical_emittance() == pytest.approx(ideal.quantum_floor, rel=1e-3, abs=0)
     np.testing.assert_array_equal(ideal.correctors(), np.zeros(81))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from iocsim.sum_resonance import StopbandError, mode_mixing, unmix
 from iocsim.surrogate import SurrogateRangeError
 
 
@@ -15,14 +16,13 @@ def _random_change(rng, kick, skew):
 def test_exact_at_the_linearisation_point(ring_seed1, ring_surrogate):
     s = ring_surrogate
     s.set_correctors(ring_seed1.correctors())
-    assert s.vertical_emittance() == pytest.approx(ring_seed1.vertical_emittance(), rel=1e-5)
-    assert s.beam_size() == pytest.approx(ring_seed1.beam_size(), rel=1e-6)
+    assert s.vertical_emittance() == pytest.approx(ring_seed1.vertical_emittance(), rel=1e-5, abs=0)
+    assert s.beam_size() == pytest.approx(ring_seed1.beam_size(), rel=1e-6, abs=0)
     np.testing.assert_allclose(s.undulator_bpm_readings(), ring_seed1.undulator_bpm_readings(), atol=1e-12)
 
 
-# At the edge the emittance is not within 1% in every draw (docs/ring.md); the beam size is.
 @pytest.mark.parametrize("kick, skew, emit_tol, size_tol, orbit_tol",
-                         [(20e-6, 2e-4, 0.005, 0.005, 2e-7), (50e-6, 5e-4, 0.02, 0.01, 1e-6)])
+                         [(20e-6, 2e-4, 0.003, 0.003, 2e-7), (50e-6, 5e-4, 0.01, 0.01, 1e-6)])
 def test_within_tolerance_of_the_full_model(ring_seed1, ring_surrogate, kick, skew, emit_tol, size_tol, orbit_tol):
     ring, s = ring_seed1, ring_surrogate
     x0 = ring.correctors()
@@ -41,19 +41,49 @@ def test_within_tolerance_of_the_full_model(ring_seed1, ring_surrogate, kick, sk
     assert errors[:, 0].max() < emit_tol and errors[:, 1].max() < size_tol
 
 
-def test_hessian_is_the_gauss_newton_form(ring_surrogate):
+def test_linear_emittance_is_the_gauss_newton_form(ring_surrogate):
     j = ring_surrogate.jacobian
     assert j.shape == (81, 81)
     dx = np.r_[np.full(57, 3e-6), np.zeros(24)]
     s = ring_surrogate
     x0 = s.reference
     s.set_correctors(x0 + dx)
-    e_plus = s.vertical_emittance()
+    e_plus = s.linear_emittance()
     s.set_correctors(x0 - dx)
-    e_minus = s.vertical_emittance()
+    e_minus = s.linear_emittance()
     s.set_correctors(x0)
-    curvature = (e_plus + e_minus - 2 * s.vertical_emittance()) / 1.0
-    assert curvature == pytest.approx(2 * (j @ dx) @ (j @ dx), rel=1e-8)
+    curvature = e_plus + e_minus - 2 * s.linear_emittance()
+    assert curvature == pytest.approx(2 * (j @ dx) @ (j @ dx), rel=1e-8, abs=0)
+
+
+def test_vertical_emittance_is_the_mode_mixing_of_the_linear_one(ring_seed1, ring_surrogate):
+    s = ring_surrogate
+    s.set_correctors(s.reference + np.r_[np.full(57, 40e-6), np.full(24, -4e-4)])
+    try:
+        mixed = mode_mixing(s.linear_emittance(), s.uncoupled_emittance)
+        assert s.vertical_emittance() == pytest.approx(mixed + ring_seed1.quantum_floor, rel=1e-12, abs=0)
+        assert 1e-3 < s.vertical_emittance() / (s.linear_emittance() + ring_seed1.quantum_floor) - 1 < 0.1
+    finally:
+        s.set_correctors(s.reference)
+    env = ring_seed1.envelope()
+    assert s.uncoupled_emittance == pytest.approx(env.mode_emittances[0] - env.mode_emittances[1], rel=1e-6, abs=0)
+
+
+@pytest.mark.parametrize("p", [1e-13, 1e-11, 3e-10, 5e-9])
+def test_mode_mixing_series_and_inverse(p):
+    eps0 = 9e-8
+    mixed = mode_mixing(p, eps0)
+    # sinh^2 theta with tanh 2 theta = u, u^2 = 4 p / eps0: p + 3 p^2 / eps0 + 10 p^3 / eps0^2 + ...
+    assert mixed == pytest.approx(p + 3 * p * p / eps0 + 10 * p**3 / eps0**2, rel=40 * (p / eps0) ** 3 + 1e-14, abs=0)
+    u2 = 4 * p / eps0
+    theta = 0.5 * np.arctanh(np.sqrt(u2))
+    assert mixed == pytest.approx(eps0 * np.sinh(theta) ** 2, rel=1e-9, abs=0)
+    assert unmix(mixed, eps0) == pytest.approx(p, rel=1e-9, abs=0)
+
+
+def test_mode_mixing_refuses_the_stopband():
+    with pytest.raises(StopbandError, match="stopband"):
+        mode_mixing(2.5e-8, 9e-8)
 
 
 def test_refuses_outside_the_validated_range_and_keeps_its_state(ring_surrogate):
@@ -77,6 +107,6 @@ def test_relinearises_when_asked(ring_seed1):
     try:
         s.set_correctors(x)
         np.testing.assert_array_equal(s.reference, x)
-        assert s.vertical_emittance() == pytest.approx(ring.vertical_emittance(), rel=1e-5)
+        assert s.vertical_emittance() == pytest.approx(ring.vertical_emittance(), rel=1e-5, abs=0)
     finally:
         ring.set_correctors(x0)

@@ -1,0 +1,42 @@
+"""The sum-resonance mode mixing the surrogate adds to its linear emittance.
+
+The tunes (Qx, Qy) = (11.29, 8.79) sit 0.08 above the sum resonance
+Qx + Qy = 20.  There coupling rotates the normal modes hyperbolically,
+``tanh 2 theta = u = |C+| / Delta+``, and the vertical mode takes
+``eps_0 sinh^2 theta`` of the uncoupled horizontal emittance ``eps_0`` (the sum
+resonance keeps eps_a - eps_b).  The linear residual of :mod:`iocsim.surrogate`,
+of second order in the coupling, is the first term ``eps_0 u^2 / 4`` of it; the
+next, ``3 p^2 / eps_0``, is 1-2% at the edge of the surrogate's range
+(``docs/ring.md``).
+"""
+
+from __future__ import annotations
+
+import math
+
+
+class StopbandError(ValueError):
+    """The modelled machine reaches the sum-resonance stopband."""
+
+
+def mode_mixing(linear: float, eps_free: float) -> float:
+    """Vertical-mode emittance [m rad] from its lowest-order value ``linear``.
+
+    ``(eps_0 / 2) ((1 - 4 p / eps_0)^-1/2 - 1) = p + 3 p^2 / eps_0 + ...``:
+    the sum-resonance mixing ``eps_0 sinh^2 theta`` of the uncoupled
+    horizontal emittance ``eps_free`` (the sum resonance keeps eps_a - eps_b).
+    """
+    x = 4.0 * linear / eps_free
+    if x >= 1.0:
+        raise StopbandError(
+            f"linear vertical emittance {linear:.3g} m rad is a quarter of the uncoupled {eps_free:.3g} or more: "
+            "the sum-resonance stopband"
+        )
+    root = math.sqrt(1.0 - x)
+    return 0.5 * eps_free * x / (root * (1.0 + root))  # (1 - x)^-1/2 - 1 without the cancellation
+
+
+def unmix(emittance: float, eps_free: float) -> float:
+    """Inverse of :func:`mode_mixing`: the lowest-order value of a vertical emittance."""
+    z = 2.0 * emittance / eps_free
+    return 0.25 * eps_free * z * (2.0 + z) / (1.0 + z) ** 2  # 1 - (1 + z)^-2 without the cancellation
