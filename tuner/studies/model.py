@@ -16,31 +16,19 @@ import numpy as np
 
 from iocsim.config import load_config
 from tuner.knobs import KnobSet
-
-from .cache import code_fingerprint, trial_key
+from tuner.knobs.model import load_or_build, model_key
 
 
 def model_knobs_path(out_dir: Path, seed: int, state: str, config: Mapping[str, Any] | None) -> Path:
-    """``<out_dir>/model_knobs_<seed>_<state>_<tag>.npz``, the tag a hash of the ring and knobs
-    configuration and of the code, so knobs built by an older ring model are never reused."""
-    cfg = load_config(config)
-    tag = trial_key({"ring": cfg["ring"], "knobs": cfg["knobs"], "code": code_fingerprint()})[:10]
-    return Path(out_dir) / f"model_knobs_{seed}_{state}_{tag}.npz"
+    """``<out_dir>/model_knobs_<seed>_<state>_<tag>.npz``, the tag from :func:`tuner.knobs.model.model_key`,
+    so knobs built by an older ring model or configuration are never reused."""
+    return Path(out_dir) / f"model_knobs_{seed}_{state}_{model_key(seed, state, config)[:10]}.npz"
 
 
 def model_knobs(out_dir: Path, seed: int, state: str, config: Mapping[str, Any] | None) -> KnobSet:
     """All 81 eigen-knobs of the model ring (``seed``, ``state``), from ``out_dir`` if already built."""
     path = model_knobs_path(out_dir, seed, state, config)
-    if path.exists():
-        return KnobSet.load(path)
-    from iocsim.ring import SimulatedRing
-    from tuner.knobs import build_knobs
-
-    ring = SimulatedRing(seed, state, config=config)
-    ks = build_knobs(ring, config=config, provenance={"model_seed": seed, "model_state": state})
-    path.parent.mkdir(parents=True, exist_ok=True)
-    ks.save(path)
-    return ks
+    return load_or_build(path, seed, state, config, provenance={"model_seed": seed, "model_state": state})[0]
 
 
 def knob_digest(ks: KnobSet) -> str:
