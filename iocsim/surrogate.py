@@ -162,8 +162,8 @@ class LinearSurrogate:
         self._offsets = np.concatenate([self._emit.c, t0.s])
         self.reference = x_ref
         self._x, self._dx = x_ref.copy(), np.zeros_like(x_ref)
-        self._u = self._offsets.copy()
-        self._emittance = emit0
+        self._linear = float(self._emit.c @ self._emit.c) + self.linear_offset
+        self._emittance, self._size = emit0, ring.beam_size()
 
     # -- corrector access ---------------------------------------------------
     def correctors(self) -> np.ndarray:
@@ -183,9 +183,16 @@ class LinearSurrogate:
 
     def set_correctors(self, values: Any) -> None:
         """Set all 81 correctors; re-linearise or refuse outside the validated range."""
-        v = check_corrector_values(values, len(self.corrector_names))
+        n = len(self.corrector_names)
+        try:
+            v = np.array(values, dtype=float)
+        except (TypeError, ValueError):
+            v = None
+        if v is None or v.shape != (n,):
+            v = check_corrector_values(values, n)  # raises, naming what is wrong
         dx = v - self.reference
         if (np.abs(dx) > self._limits).any():
+            check_corrector_values(v, n)  # a non-finite value is refused as such, not as out of range
             try:
                 self.check_range(v)
             except SurrogateRangeError:
@@ -195,18 +202,22 @@ class LinearSurrogate:
                 self._linearise()
                 dx = v - self.reference
         u = self._offsets + self._stack @ dx
-        principal = u[: self._n_emit]
+        principal, size = u[: self._n_emit], u[self._n_emit :]
+        linear = float(principal @ principal) + self.linear_offset
+        if not math.isfinite(linear):  # NaN passes the range test; it ends here
+            check_corrector_values(v, n)
         try:
-            emittance = mode_mixing(float(principal @ principal) + self.linear_offset, self.uncoupled_emittance)
+            emittance = mode_mixing(linear, self.uncoupled_emittance)
         except StopbandError as exc:
             raise SurrogateRangeError(str(exc)) from exc
-        self._x, self._dx, self._u, self._emittance = v, dx, u, emittance
+        size2 = self._beta_y * emittance + self._s_scale * float(size @ size)
+        self._x, self._dx, self._linear, self._emittance = v, dx, linear, emittance
+        self._size = math.sqrt(max(size2, 0.0) + self._size_floor)
 
     # -- readings -----------------------------------------------------------
     def linear_emittance(self) -> float:
         """The vertical emittance to lowest order in the coupling [m rad]: ``|c + R dx|^2 + rest``."""
-        u = self._u[: self._n_emit]
-        return float(u @ u) + self.linear_offset
+        return self._linear
 
     def vertical_emittance(self) -> float:
         """Vertical emittance [m rad]: :func:`mode_mixing` of the linear one, plus the quantum floor."""
@@ -214,9 +225,7 @@ class LinearSurrogate:
 
     def beam_size(self) -> float:
         """Projected vertical beam size at the VBSM [m]."""
-        s = self._u[self._n_emit :]
-        size2 = self._beta_y * self._emittance + self._s_scale * float(s @ s)
-        return math.sqrt(max(size2, 0.0) + self._size_floor)
+        return self._size
 
     def bpm_readings(self, rng: np.random.Generator | None = None) -> np.ndarray:
         """Vertical readings of the ring BPMs [m]."""

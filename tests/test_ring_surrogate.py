@@ -110,3 +110,19 @@ def test_relinearises_when_asked(ring_seed1):
         assert s.vertical_emittance() == pytest.approx(ring.vertical_emittance(), rel=1e-5, abs=0)
     finally:
         ring.set_correctors(x0)
+
+
+@pytest.mark.parametrize("bad, message", [
+    (lambda x: x[:80], "expected 81"), (lambda x: np.r_[x[:80], np.nan], "finite"),
+    (lambda x: np.r_[np.inf, x[1:]], "finite"), (lambda x: ["a"] * 81, "numbers"),
+])
+def test_bad_corrector_values_are_refused_and_change_nothing(ring_surrogate, bad, message):
+    s = ring_surrogate
+    s.set_correctors(s.reference + 1e-6)
+    before = (s.correctors(), s.vertical_emittance(), s.beam_size(), s.undulator_bpm_readings())
+    with pytest.raises(ValueError, match=message):
+        s.set_correctors(bad(s.reference))
+    after = (s.correctors(), s.vertical_emittance(), s.beam_size(), s.undulator_bpm_readings())
+    for old, new in zip(before, after):
+        np.testing.assert_array_equal(new, old)
+    s.set_correctors(s.reference)
