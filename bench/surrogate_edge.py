@@ -9,8 +9,9 @@ reach (so the error can be read against how far the draw moved the machine).
 
 Keys: ``rings`` -> ``"<seed>/<state>"`` -> ``"<kick>rad_<skew>per_m"`` ->
 ``emittance_max``, ``emittance_median``, ``beam_size_max``, ``beam_size_median``,
-``emittance_growth_max`` (largest full-model emittance over the reference's);
-``worst`` holds the same maxima over all rings.
+``emittance_growth_max`` (largest full-model emittance over the reference's), ``emittance_draws_over_1pc``
+(draws whose emittance is more than 1% off); ``worst`` holds the maxima over all rings, and the
+count over all rings.
 
 Run: ``.venv/bin/python bench/surrogate_edge.py [--seeds 1 2 4 5] [--states uncorrected corrected]
 [--draws 12] [--processes 2]``.  Prints the JSON and writes ``bench/results/surrogate_edge.json``.
@@ -58,6 +59,7 @@ def _ring_errors(job: tuple[int, str, int]) -> tuple[str, dict]:
             "emittance_max": float(np.max(e_emit)), "emittance_median": float(np.median(e_emit)),
             "beam_size_max": float(np.max(e_size)), "beam_size_median": float(np.median(e_size)),
             "emittance_growth_max": float(np.max(growth)),
+            "emittance_draws_over_1pc": int(np.count_nonzero(np.array(e_emit) > 0.01)),
         }
     return f"{seed}/{state}", out
 
@@ -73,7 +75,8 @@ def main(argv: list[str] | None = None) -> dict:
     with ProcessPoolExecutor(args.processes) as pool:
         rings = dict(pool.map(_ring_errors, jobs))
     worst = {
-        key: {stat: max(r[key][stat] for r in rings.values()) for stat in next(iter(rings.values()))[key]}
+        key: {stat: (sum if stat.endswith("_over_1pc") else max)(r[key][stat] for r in rings.values())
+              for stat in next(iter(rings.values()))[key]}
         for key in next(iter(rings.values()))
     }
     result = {
