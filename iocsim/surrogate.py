@@ -14,18 +14,18 @@ written as ``|c + R dx|^2 + rest`` with ``R = Lambda^1/2 V^T`` from the
 eigen-decomposition of H (negative eigenvalues, all tiny, set to zero), so the
 Gauss-Newton Hessian is ``2 R^T R``.
 
-Near the sum resonance (Qx + Qy = 20.08) the coupling mixes the modes by a
-hyperbolic rotation ``tanh 2 theta = |C+| / Delta+``, and the vertical mode
-takes ``eps_y = eps_0 sinh^2 theta`` of the uncoupled horizontal emittance
-``eps_0 = eps_a - eps_b`` (the sum resonance keeps that difference).  The
-linear residual is the first term ``eps_0 u^2 / 4`` (``u = tanh 2 theta``) of
+Near the sum resonance (Qx + Qy = 20.08) the single-resonance picture has the
+coupling mix the modes by a hyperbolic rotation ``tanh 2 theta = |C+| / Delta+``,
+and the vertical mode take ``eps_y = eps_0 sinh^2 theta`` of the uncoupled
+horizontal emittance ``eps_0 = eps_a - eps_b``.  The linear residual is the
+first term ``eps_0 u^2 / 4`` (``u = tanh 2 theta``) of
 
     eps_y = (eps_0 / 2) ((1 - 4 p / eps_0)^-1/2 - 1) = p + 3 p^2 / eps_0 + ...,
 
-which :func:`~iocsim.sum_resonance.mode_mixing` applies: 1-2% where a change
-raises eps_y several hundred times, it halves the error at the edge of the
-range; the sextupoles' feed-down of the squared vertical orbit, which moves
-the tunes, is the most of what is left (``docs/ring.md``).  The beam size is
+which :func:`~iocsim.sum_resonance.mode_mixing` applies.  It halves the error
+at the edge of the range for changes of all correctors, as an average: the
+measured excess is smaller for skews alone and larger for kicks alone, whose
+vertical orbit in the sextupoles is the nonlinear part (``docs/ring.md``).  The beam size is
 ``sigma_y^2 = beta_y eps_y(dx) + |s0 + K dx|^2``, with the vertical mode's ``beta_y``
 at the VBSM held at its value at the reference (``A[2, 2]^2`` of the gauge-fixed
 normal-mode matrix: the magnet errors beat it by about 2e-3 from the design,
