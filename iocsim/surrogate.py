@@ -184,12 +184,7 @@ class LinearSurrogate:
     def set_correctors(self, values: Any) -> None:
         """Set all 81 correctors; re-linearise or refuse outside the validated range."""
         n = len(self.corrector_names)
-        try:
-            v = np.array(values, dtype=float)
-        except (TypeError, ValueError):
-            v = None
-        if v is None or v.shape != (n,):
-            v = check_corrector_values(values, n)  # raises, naming what is wrong
+        v = check_corrector_values(values, n, finite=False)  # NaN and inf are caught below, off the common path
         dx = v - self.reference
         if (np.abs(dx) > self._limits).any():
             check_corrector_values(v, n)  # a non-finite value is refused as such, not as out of range
