@@ -185,7 +185,12 @@ def test_ga_run_reduces_beam_size(daemon_factory, ca):
     ca.wait_state("DONE", timeout=180)
     # BEST starts at the initial measurement and only falls, so the first check alone could not fail.
     assert float(ca.tuner("BEST", as_string=False)) < float(ca.tuner("INITIAL", as_string=False))
-    assert not np.allclose(ca.setpoints(), before)  # the GA did move the magnets
+    run = load_run(ca.tuner("ARCHIVE"))
+    # The GA moved the magnets.  The setting left applied is the lowest measured beam size, which under noise
+    # may be a re-measurement of the start point (it is in the initial population), so it is compared with
+    # the archive's best rather than with the start.
+    assert sum(not np.allclose(e["setpoints"], before) for e in run.evaluations) >= 8 * 2
+    assert np.allclose(ca.setpoints(), run.best()["setpoints"], atol=1e-6)
     assert int(ca.tuner("GA:GEN", as_string=False)) >= 2
     n_eval = int(ca.tuner("NEVAL", as_string=False))
     assert n_eval == int(ca.tuner("NPLAN", as_string=False)) >= 8 * 3  # re-measurements counted in the plan
