@@ -26,7 +26,7 @@ for _key in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 from report import emit  # bench/report.py (scripts run from bench/)
 
-from iocsim.config import load_config
+from tuner.config import load_config
 from tuner.studies import ga_genes
 from tuner.studies.executor import Execution
 

@@ -47,12 +47,12 @@ import numpy as np
 from report import emit  # bench/report.py (scripts run from bench/)
 from scipy.optimize import minimize
 
-from iocsim.config import load_config
 from iocsim.ring import SimulatedRing
 from iocsim.surrogate import SURROGATE_DEFAULTS, range_limits
 from iocsim.vbsm import VBSMNoise
 from tuner.algorithms import RCDS, KnobScan, Problem, measure_beam_size
 from tuner.algorithms.config import algorithm_settings
+from tuner.config import load_config
 from tuner.knobs import KnobSet, build_knobs
 
 METHODS = ("rcds_knobs8", "rcds_magnets81", "scan_knobs8")

@@ -18,7 +18,7 @@ import threading
 import time
 import uuid
 
-from iocsim.config import ConfigError, load_config
+from tuner.config import ConfigError, load_config
 
 STATES = ("uncorrected", "corrected", "ideal")
 #: How often the IOC checks that the process given by --parent-pid is alive [s].

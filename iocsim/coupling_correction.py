@@ -27,8 +27,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from tuner.config import check_keys
+
 from .cache import cached
-from .config import check_keys
 from .envelope import gauge_fixed_amatrix
 
 if TYPE_CHECKING:

@@ -15,7 +15,8 @@ from typing import Any
 import at
 import numpy as np
 
-from .config import check_keys
+from tuner.config import check_keys
+
 from .lattice import RingLayout
 
 #: Defaults of the ``ring.errors`` section: rms values before truncation.

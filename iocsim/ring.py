@@ -22,8 +22,9 @@ from typing import Any
 import at
 import numpy as np
 
+from tuner.config import check_keys, load_config
+
 from .cache import cached
-from .config import check_keys, load_config
 from .coupling_correction import correct_coupling_and_dispersion, coupling_parameters
 from .envelope import Envelope, OrbitSolver, equilibrium, orbit_along, quantum_floor, radiating_elements
 from .errors import BPMErrors, MachineErrors, apply_errors, error_parameters, perfect_bpms

@@ -44,7 +44,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .config import check_keys
+from tuner.config import check_keys
+
 from .envelope import gauge_fixed_amatrix, mode_terms
 from .ring import check_corrector_values
 from .sum_resonance import StopbandError, mode_mixing, unmix

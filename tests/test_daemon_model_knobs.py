@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from iocsim.config import load_config
+from tuner.config import load_config
 from tuner.daemon.model_knobs import cache_path
 
 

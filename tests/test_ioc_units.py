@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from iocsim.config import ConfigError
 from iocsim.ioc.context import PortInUseError, bind_tcp
 from iocsim.ioc.faults import KickerDrift
 from iocsim.ioc.magnets import MagnetBank
 from iocsim.ioc.settings import load_settings
 from iocsim.vbsm import VBSMNoise
+from tuner.config import ConfigError
 
 
 def test_vbsm_noise_matches_its_moments_and_has_a_high_tail():

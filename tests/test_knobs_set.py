@@ -8,7 +8,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from iocsim.config import ConfigError
+from tuner.config import ConfigError
 from tuner.knobs import KnobFileError, KnobSet, eigen_knobs, knob_settings, sylvester_hadamard
 from tuner.knobs.optics import count_crests
 

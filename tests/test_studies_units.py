@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from iocsim.cache import source_fingerprint
-from iocsim.config import ConfigError, load_config
 from iocsim.vbsm import VBSMNoise
 from tuner.algorithms import measure_beam_size, orbit_objective
+from tuner.config import ConfigError, load_config
 from tuner.studies.batch import check_measurement, measured_sizes, orbit_sums
 from tuner.studies.cache import TrialCache, trial_key
 from tuner.studies.common import trial_rngs

@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from iocsim.config import check_keys, load_config
+from tuner.config import check_keys, load_config
 
 from . import measurement
 

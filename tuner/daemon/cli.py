@@ -6,7 +6,7 @@ import argparse
 import logging
 import sys
 
-from iocsim.config import ConfigError
+from tuner.config import ConfigError
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:

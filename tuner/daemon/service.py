@@ -13,7 +13,7 @@ from typing import Any
 
 from caproto.asyncio.server import start_server
 
-from iocsim.config import load_config
+from tuner.config import load_config
 from tuner.daemon.control import ControlServer, knob_file_checker
 from tuner.daemon.journal import data_dir
 from tuner.daemon.machine import Machine, corrector_names

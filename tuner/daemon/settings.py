@@ -12,7 +12,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from iocsim.config import ConfigError, check_keys, load_config
+from tuner.config import ConfigError, check_keys, load_config
 
 #: Defaults of the ``daemon:`` section (see docs/operators.md for the meaning of each key).
 DEFAULTS: dict[str, Any] = {

@@ -8,7 +8,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from iocsim.config import ConfigError, load_config
+from tuner.config import ConfigError, load_config
 from tuner.knobs.knobset import KnobFileError, KnobSet
 
 STATES = ("uncorrected", "corrected", "ideal")

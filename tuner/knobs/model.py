@@ -19,7 +19,7 @@ from typing import Any
 
 import tuner
 from iocsim.cache import source_fingerprint
-from iocsim.config import load_config
+from tuner.config import load_config
 from tuner.knobs.knobset import KnobFileError, KnobSet
 
 log = logging.getLogger(__name__)

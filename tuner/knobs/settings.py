@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from iocsim.config import ConfigError, check_keys, load_config
+from tuner.config import ConfigError, check_keys, load_config
 
 #: Defaults of the ``knobs:`` section.
 DEFAULTS: dict[str, Any] = {

@@ -7,7 +7,7 @@ import os
 import sys
 from pathlib import Path
 
-from iocsim.config import ConfigError
+from tuner.config import ConfigError
 
 from .settings import MODELS, STATES
 

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from iocsim.config import load_config
+from tuner.config import load_config
 
 from .cache import trial_key
 from .executor import Execution, RunStats

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from iocsim.config import load_config
+from tuner.config import load_config
 from tuner.knobs import KnobSet
 from tuner.knobs.model import load_or_build, model_key
 

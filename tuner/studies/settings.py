@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from iocsim.config import ConfigError, check_keys, load_config
+from tuner.config import ConfigError, check_keys, load_config
 
 #: Gene sets of the GA study, in the paper's table order.
 GENE_SETS = ("knobs8", "mixed8", "knobs16", "knobs81", "magnets81")
