@@ -53,6 +53,7 @@ ring:
     max_kick_change_rad: 50.0e-6   # validated range from the linearisation point
     max_skew_change_per_m: 5.0e-4
     relinearise: false          # beyond the range: re-linearise, or refuse
+    feed_down_kick_rad: 2.9e-5  # rms kick change whose sextupole feed-down is linearised (50 urad / sqrt 3)
 ioc:
   # Soft IOC (docs/iocsim.md).  Times in s, rates in Hz, current in mA.
   settle_time: 0.5        # magnet ramp time; --settle-time overrides

@@ -22,15 +22,25 @@ first term ``eps_0 u^2 / 4`` (``u = tanh 2 theta``) of
 
     eps_y = (eps_0 / 2) ((1 - 4 p / eps_0)^-1/2 - 1) = p + 3 p^2 / eps_0 + ...,
 
-which :func:`~iocsim.sum_resonance.mode_mixing` applies.  It halves the error
-at the edge of the range for changes of all correctors, as an average: the
-measured excess is smaller for skews alone and larger for kicks alone, whose
-vertical orbit in the sextupoles is the nonlinear part (``docs/ring.md``).  The beam size is
+which :func:`~iocsim.sum_resonance.mode_mixing` applies to ``p + f``.  The
+feed-down ``f`` is the kicks' own nonlinearity: a vertical orbit change ``dy``
+in a sextupole kicks horizontally by ``b2 L dy^2``, and the optics that kick
+makes changes how the whole change couples (mostly the distance to the sum
+resonance).  The model is linearised a second time with the sextupole kicks of
+a reference change (rms ``feed_down_kick_rad`` on every kicker) applied, giving
+``p_fed``, and ``f = share(dk) (p_fed - p)(dx)``, where the share
+``|F dk|^2`` projects a change's own kicks ``b2 L (R dk)^2`` (``R`` the
+kickers' vertical orbit response at the sextupoles) onto the reference ones.
+Skews alone move no orbit and get none.  The mixing overshoots for skews alone
+(measured excess about a third of its ``3 p^2 / eps_0``), which is what is left
+at the edge (``docs/ring.md``).  The beam size is
 ``sigma_y^2 = beta_y eps_y(dx) + |s0 + K dx|^2``, with the vertical mode's ``beta_y``
 at the VBSM held at its value at the reference (``A[2, 2]^2`` of the gauge-fixed
 normal-mode matrix: the magnet errors beat it by about 2e-3 from the design,
 the correctors change it by well under 1e-3); small scale factors make both
-exact at the reference point.  One evaluation is a few 81x81 products.
+exact at the reference point.  One evaluation is one product of about 120 x 81
+(the feed-down's quadratics, cut by :func:`leading_squares`, keep a few and about
+30 rows).
 
 It is valid near the reference: beyond the configured corrector changes it
 re-linearises (``relinearise: true``) or raises :class:`SurrogateRangeError`.
@@ -38,8 +48,9 @@ re-linearises (``relinearise: true``) or raises :class:`SurrogateRangeError`.
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -60,6 +71,7 @@ SURROGATE_DEFAULTS: dict[str, Any] = {
     "max_kick_change_rad": 50e-6,
     "max_skew_change_per_m": 5e-4,
     "relinearise": False,
+    "feed_down_kick_rad": 2.9e-5,
 }
 
 
@@ -67,6 +79,16 @@ def range_limits(options: Mapping[str, Any], n_kickers: int, n_correctors: int) 
     """Per-corrector validated change from the ``ring.surrogate`` options: kicks [rad] first, then skews [1/m]."""
     return np.where(np.arange(n_correctors) < n_kickers, options["max_kick_change_rad"],
                     options["max_skew_change_per_m"]).astype(float)
+
+
+def leading_squares(matrix: np.ndarray, cut: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """``x.M.x ~ sum_k s_k (row_k.x)^2`` over the eigenvalues of the symmetric ``M`` above ``cut`` of the largest.
+
+    Returns the signs ``s_k`` and the rows ``|w_k|^1/2 v_k``.
+    """
+    w, v = np.linalg.eigh(0.5 * (matrix + matrix.T))
+    keep = np.abs(w) > cut * np.abs(w).max()
+    return np.sign(w[keep]), np.sqrt(np.abs(w[keep]))[:, None] * v[:, keep].T
 
 
 class SurrogateRangeError(ValueError):
@@ -93,9 +115,10 @@ class LinearSurrogate:
     Has the reading methods of :class:`~iocsim.ring.SimulatedRing`.  The
     linear emittance is ``|residual0 + jacobian @ dx|^2 + linear_offset`` with
     ``jacobian`` (81 x 81), so its Gauss-Newton Hessian is
-    ``2 jacobian.T @ jacobian``; the vertical emittance is its
+    ``2 jacobian.T @ jacobian``; the vertical emittance is the
     :func:`mode_mixing` (larger by ``3 p / eps_0``, under 1e-3 near the
-    reference) plus the quantum floor.
+    reference) of it plus the feed-down, ``|share_rows @ dx|^2 (feed_down0 +
+    O(dx))``, plus the quantum floor.  Building takes 4 x 81 full evaluations.
     """
 
     def __init__(self, ring: SimulatedRing, **options: Any):
@@ -108,62 +131,118 @@ class LinearSurrogate:
         self._nk = len(ring.kicker_names)
         self._bpm_resolution = ring.errors.bpms.resolution
         self._limits = range_limits(self.options, self._nk, len(self.corrector_names))
+        self._sexts = np.asarray(ring.layout.sexts)
+        self._b2l = np.array([ring.lattice[i].PolynomB[2] * ring.lattice[i].Length for i in self._sexts])
         self._linearise()
 
-    def _probe(self) -> tuple[Any, np.ndarray, np.ndarray]:
+    def _probe(self) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray]:
         ring = self._ring
-        return mode_terms(ring.envelope()), ring.bpm_readings(), ring.undulator_bpm_readings()
+        orbit = ring.closed_orbit()
+        y_sext = 0.5 * (orbit[self._sexts, 2] + orbit[self._sexts + 1, 2])  # at the sextupoles' centres
+        return mode_terms(ring.envelope()), ring.bpm_readings(), ring.undulator_bpm_readings(), y_sext
 
-    def _linearise(self) -> None:
-        """Build the model at the ring's current correctors (2 x 81 full evaluations)."""
+    def _responses(self, x_ref: np.ndarray) -> tuple[tuple[Any, ...], list[list[np.ndarray]]]:
+        """The probe at ``x_ref`` and the central differences over the 81 correctors of what it holds."""
         ring = self._ring
-        x_ref = ring.correctors()
-        env0 = ring.envelope()
-        t0, b0, u0 = self._probe()
         steps = np.where(np.arange(len(x_ref)) < self._nk, self.options["kick_step_rad"],
                          self.options["skew_step_per_m"])
-        jr, ga, js, jb, ju = [], [], [], [], []
+        ref = self._probe()
+        diffs: list[list[Any]] = [[] for _ in range(6)]  # r, a, s, BPMs, undulator BPMs, y at sextupoles
         try:
             with ring._solver.parsed_once():
                 for j, h in enumerate(steps):
                     x = x_ref.copy()
                     x[j] += h
                     ring.set_correctors(x)
-                    tp, bp, up = self._probe()
+                    tp, *plus = self._probe()
                     x[j] -= 2 * h
                     ring.set_correctors(x)
-                    tm, bm, um = self._probe()
-                    jr.append((tp.r - tm.r) / (2 * h))
-                    ga.append((tp.a - tm.a) / (2 * h))
-                    js.append((tp.s - tm.s) / (2 * h))
-                    jb.append((bp - bm) / (2 * h))
-                    ju.append((up - um) / (2 * h))
+                    tm, *minus = self._probe()
+                    pairs = [(tp.r, tm.r), (tp.a, tm.a), (tp.s, tm.s), *zip(plus, minus)]
+                    for out, (a, b) in zip(diffs, pairs):
+                        out.append((a - b) / (2 * h))
         finally:
             ring.set_correctors(x_ref)
-        jr_, js_ = np.column_stack(jr), np.column_stack(js)
-        g = np.stack(ga)  # (81, n, 2, 6)
+        return ref, diffs
+
+    def _emittance_model(self, t0: Any, diffs: list[list[np.ndarray]]) -> SumOfSquares:
+        """The linear emittance ``p`` of one linearisation, scaled to the full model's at the reference."""
+        env0 = self._ring.envelope()
+        jr, g = np.column_stack(diffs[0]), np.stack(diffs[1])  # (2n, 81), (81, n, 2, 6)
         srest = t0.s_rest
         rest0 = float(np.einsum("nij,njk,nik->", t0.a, srest, t0.a))
-        grad = jr_.T @ t0.r + np.einsum("jnab,nbc,nac->j", g, srest, t0.a, optimize=True)
-        hess = jr_.T @ jr_ + np.einsum("jnab,nbc,knac->jk", g, srest, g, optimize=True)
+        grad = jr.T @ t0.r + np.einsum("jnab,nbc,nac->j", g, srest, t0.a, optimize=True)
+        hess = jr.T @ jr + np.einsum("jnab,nbc,knac->jk", g, srest, g, optimize=True)
+        eps_a, emit0 = float(env0.mode_emittances[0]), float(env0.mode_emittances[1])
+        p0 = float(t0.r @ t0.r) + rest0
+        scale = unmix(emit0, eps_a - emit0) / p0
+        return SumOfSquares(scale * p0, scale * grad, scale * hess)
+
+    @contextlib.contextmanager
+    def _sextupole_kicks(self, kicks: np.ndarray) -> Iterator[None]:
+        """Within this block the sextupoles also kick horizontally by ``kicks`` [rad] (a dipole term)."""
+        lattice, ring = self._ring.lattice, self._ring
+        saved = [float(lattice[i].PolynomB[0]) for i in self._sexts]
+        try:
+            for i, k, b0 in zip(self._sexts, kicks, saved):
+                lattice[i].PolynomB[0] = b0 - k / lattice[i].Length
+            ring._env = None
+            yield
+        finally:
+            for i, b0 in zip(self._sexts, saved):
+                lattice[i].PolynomB[0] = b0
+            ring._env = None
+
+    def _linearise(self) -> None:
+        """Build the model at the ring's current correctors (2 x 2 x 81 full evaluations)."""
+        ring = self._ring
+        x_ref = ring.correctors()
+        env0 = ring.envelope()
+        (t0, b0, u0, _), diffs = self._responses(x_ref)
+        self._emit = self._emittance_model(t0, diffs)
         eps_a, emit0 = float(env0.mode_emittances[0]), float(env0.mode_emittances[1])
         self.uncoupled_emittance = eps_a - emit0
-        scale = unmix(emit0, self.uncoupled_emittance) / (float(t0.r @ t0.r) + rest0)
-        self._emit = SumOfSquares(scale * (float(t0.r @ t0.r) + rest0), scale * grad, scale * hess)
         self.jacobian, self.residual0 = self._emit.r, self._emit.c
         self.linear_offset = self._emit.rest
+        # Feed-down: a vertical orbit change dy in a sextupole kicks horizontally by b2 L dy^2.  The optics
+        # that kick makes changes how the whole change couples; it is linearised once more with the kicks
+        # of a mean-square change at the edge of the range applied, and scaled per change by the projection
+        # of its own kicks onto those.
+        orbit_sext = np.column_stack(diffs[5][: self._nk])  # (n_sext, n_kickers) vertical response
+        mean_square = self.options["feed_down_kick_rad"] ** 2
+        edge_kicks = self._b2l * (orbit_sext**2 @ np.full(self._nk, mean_square))
+        with self._sextupole_kicks(edge_kicks):
+            t1, diffs1 = self._responses(x_ref)
+            fed = self._emittance_model(t1[0], diffs1)
         self._beta_y = float(gauge_fixed_amatrix(env0.m66)[0][2, 2] ** 2)
         size2 = float(env0.r66[2, 2])
         other = size2 - self._beta_y * emit0
         self._s_scale = other / float(t0.s @ t0.s) if t0.s @ t0.s > 0 else 1.0
         self._size_floor = ring.beam_size() ** 2 - size2
-        self._bpm0, self._jbpm, self._und0, self._jund = b0, np.column_stack(jb), u0, np.column_stack(ju)
-        self._n_emit = len(self._emit.c)
-        self._stack = np.vstack([self._emit.r, js_])
-        self._offsets = np.concatenate([self._emit.c, t0.s])
+        self._bpm0, self._jbpm, self._und0, self._jund = b0, np.column_stack(diffs[3]), u0, np.column_stack(diffs[4])
+        # fed - p = f0 + 2 g.dx + dx.H.dx, H nearly of rank one (the distance to the sum resonance).  The
+        # share of a change dk is edge.(b2 L (R dk)^2) / |edge|^2 = |F dk|^2 (its weights b2^2 L^2 are >= 0).
+        e, n = self._emit, len(x_ref)
+        self.feed_down0 = float(fed.c @ fed.c) + fed.rest - float(e.c @ e.c) - e.rest
+        fed_signs, fed_rows = leading_squares(fed.r.T @ fed.r - e.r.T @ e.r)
+        weights = edge_kicks * self._b2l / float(edge_kicks @ edge_kicks)
+        _, share_rows = leading_squares(orbit_sext.T @ (weights[:, None] * orbit_sext))
+        self.share_rows = np.hstack([share_rows, np.zeros((len(share_rows), n - self._nk))])
+        blocks = [e.r, np.column_stack(diffs[2]), (fed.r.T @ fed.c - e.r.T @ e.c)[None, :], fed_rows, self.share_rows]
+        ends = np.cumsum([len(b) for b in blocks])
+        self._stack = np.vstack(blocks)
+        self._offsets = np.concatenate([e.c, t0.s, np.zeros(ends[-1] - ends[1])])
+        # One product gives the four sums of squares: residual, size residual, signed feed-down rows, share.
+        self._gather = np.zeros((4, ends[-1]))
+        self._gather[0, : ends[0]] = 1.0
+        self._gather[1, ends[0] : ends[1]] = 1.0
+        self._gather[2, ends[2] : ends[3]] = fed_signs
+        self._gather[3, ends[3] :] = 1.0
+        self._grad_row = int(ends[1])
         self.reference = x_ref
         self._x, self._dx = x_ref.copy(), np.zeros_like(x_ref)
         self._linear = float(self._emit.c @ self._emit.c) + self.linear_offset
+        self._feed_down = 0.0
         self._emittance, self._size = emit0, ring.beam_size()
 
     # -- corrector access ---------------------------------------------------
@@ -198,16 +277,17 @@ class LinearSurrogate:
                 self._linearise()
                 dx = v - self.reference
         u = self._offsets + self._stack @ dx
-        principal, size = u[: self._n_emit], u[self._n_emit :]
-        linear = float(principal @ principal) + self.linear_offset
-        if not math.isfinite(linear):  # NaN passes the range test; it ends here
+        linear, size_sq, fed_sq, share = (self._gather @ (u * u)).tolist()
+        linear += self.linear_offset
+        feed_down = share * (self.feed_down0 + 2.0 * u.item(self._grad_row) + fed_sq)
+        if not math.isfinite(linear + feed_down):  # NaN passes the range test; it ends here
             check_corrector_values(v, n)
         try:
-            emittance = mode_mixing(linear, self.uncoupled_emittance)
+            emittance = mode_mixing(linear + feed_down, self.uncoupled_emittance)
         except StopbandError as exc:
             raise SurrogateRangeError(str(exc)) from exc
-        size2 = self._beta_y * emittance + self._s_scale * float(size @ size)
-        self._x, self._dx, self._linear, self._emittance = v, dx, linear, emittance
+        size2 = self._beta_y * emittance + self._s_scale * size_sq
+        self._x, self._dx, self._linear, self._feed_down, self._emittance = v, dx, linear, feed_down, emittance
         self._size = math.sqrt(max(size2, 0.0) + self._size_floor)
 
     # -- readings -----------------------------------------------------------
@@ -215,8 +295,12 @@ class LinearSurrogate:
         """The vertical emittance to lowest order in the coupling [m rad]: ``|c + R dx|^2 + rest``."""
         return self._linear
 
+    def feed_down_emittance(self) -> float:
+        """The sextupoles' feed-down of the kicks' orbit, added to the linear emittance [m rad]."""
+        return self._feed_down
+
     def vertical_emittance(self) -> float:
-        """Vertical emittance [m rad]: :func:`mode_mixing` of the linear one, plus the quantum floor."""
+        """Vertical emittance [m rad]: :func:`mode_mixing` of linear plus feed-down, plus the quantum floor."""
         return self._emittance + self.quantum_floor
 
     def beam_size(self) -> float:

@@ -99,7 +99,8 @@ def test_full_finite_difference_hessian_reproduces_the_surrogates_own(knobs_surr
     x = 4 * s.linear_emittance() / s.uncoupled_emittance
     slope, curve = (1 - x) ** -1.5, 6 / s.uncoupled_emittance * (1 - x) ** -2.5
     grad_p = 2 * s.jacobian.T @ s.residual0
-    exact = slope * gn + curve * np.outer(grad_p, grad_p)
+    feed_down = 2 * s.feed_down0 * s.share_rows.T @ s.share_rows  # |F dx|^2 (f0 + O(dx)) at the reference
+    exact = slope * (gn + feed_down) + curve * np.outer(grad_p, grad_p)
     scaled = np.outer(ring_knobs.scales, ring_knobs.scales)
     np.testing.assert_allclose(fd * scaled, exact * scaled, atol=1e-6 * np.abs(gn * scaled).max())
     assert np.abs((exact - gn) * scaled).max() > 1e-5 * np.abs(gn * scaled).max()  # the mixing is seen

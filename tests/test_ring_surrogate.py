@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from iocsim.sum_resonance import StopbandError, mode_mixing, unmix
-from iocsim.surrogate import SurrogateRangeError
+from iocsim.surrogate import SurrogateRangeError, leading_squares
 
 
 def _random_change(rng, kick, skew):
@@ -56,17 +56,60 @@ def test_linear_emittance_is_the_gauss_newton_form(ring_surrogate):
     assert curvature == pytest.approx(2 * (j @ dx) @ (j @ dx), rel=1e-8, abs=0)
 
 
-def test_vertical_emittance_is_the_mode_mixing_of_the_linear_one(ring_seed1, ring_surrogate):
+def test_vertical_emittance_is_the_mode_mixing_of_linear_plus_feed_down(ring_seed1, ring_surrogate):
     s = ring_surrogate
     s.set_correctors(s.reference + np.r_[np.full(57, 40e-6), np.full(24, -4e-4)])
     try:
-        mixed = mode_mixing(s.linear_emittance(), s.uncoupled_emittance)
+        assert s.feed_down_emittance() != 0.0
+        mixed = mode_mixing(s.linear_emittance() + s.feed_down_emittance(), s.uncoupled_emittance)
         assert s.vertical_emittance() == pytest.approx(mixed + ring_seed1.quantum_floor, rel=1e-12, abs=0)
         assert 1e-3 < s.vertical_emittance() / (s.linear_emittance() + ring_seed1.quantum_floor) - 1 < 0.1
     finally:
         s.set_correctors(s.reference)
     env = ring_seed1.envelope()
     assert s.uncoupled_emittance == pytest.approx(env.mode_emittances[0] - env.mode_emittances[1], rel=1e-6, abs=0)
+
+
+def test_feed_down_comes_from_the_kicks_only(ring_surrogate):
+    s = ring_surrogate
+    try:
+        s.set_correctors(s.reference + np.r_[np.zeros(57), np.full(24, 5e-4)])
+        assert s.feed_down_emittance() == 0.0  # skew quadrupoles move no orbit
+        s.set_correctors(s.reference + np.r_[np.full(57, 3e-5), np.zeros(24)])
+        assert s.feed_down_emittance() != 0.0
+    finally:
+        s.set_correctors(s.reference)
+    assert s.feed_down_emittance() == 0.0
+
+
+def test_feed_down_brings_kick_changes_closer_to_the_full_model(ring_seed1, ring_surrogate):
+    ring, s = ring_seed1, ring_surrogate
+    rng = np.random.default_rng(11)
+    with_term, without = [], []
+    try:
+        for _ in range(6):
+            x = s.reference + np.r_[rng.uniform(-50e-6, 50e-6, 57), np.zeros(24)]
+            ring.set_correctors(x)
+            s.set_correctors(x)
+            full = ring.vertical_emittance()
+            with_term.append(abs(s.vertical_emittance() / full - 1))
+            lower = mode_mixing(s.linear_emittance(), s.uncoupled_emittance) + ring.quantum_floor
+            without.append(abs(lower / full - 1))
+    finally:
+        ring.set_correctors(s.reference)
+        s.set_correctors(s.reference)
+    assert sum(with_term) < 0.8 * sum(without), (with_term, without)
+
+
+def test_leading_squares_keeps_the_eigenvalues_above_the_cut():
+    rng = np.random.default_rng(3)
+    q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    w = np.array([2.0, -0.5, 1e-2, -3e-3, 1e-4, 0.0])
+    signs, rows = leading_squares(q @ np.diag(w) @ q.T, cut=1e-3)
+    np.testing.assert_array_equal(np.sort(signs), [-1, -1, 1, 1])
+    x = rng.normal(size=6)
+    kept = q[:, :4] @ np.diag(w[:4]) @ q[:, :4].T
+    assert signs @ (rows @ x) ** 2 == pytest.approx(x @ kept @ x, rel=1e-12, abs=0)
 
 
 @pytest.mark.parametrize("p", [1e-13, 1e-11, 3e-10, 5e-9])
