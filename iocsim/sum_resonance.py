@@ -1,4 +1,4 @@
-"""The sum-resonance mode mixing the surrogate adds to its linear emittance.
+"""The sum-resonance mode mixing the surrogate applies to its linear emittance (plus feed-down).
 
 The tunes (Qx, Qy) = (11.29, 8.79) sit 0.08 above the sum resonance
 Qx + Qy = 20.  In the single-resonance picture coupling rotates the normal
@@ -8,7 +8,8 @@ mode takes ``eps_0 sinh^2 theta`` of the uncoupled horizontal emittance
 :mod:`iocsim.surrogate`, of second order in the coupling, is the first term
 ``eps_0 u^2 / 4`` of it; the next, ``3 p^2 / eps_0``, is 1-2% at the edge of
 the surrogate's range.  On the full ring that coefficient is right on average
-for changes of all correctors, not for skews or kicks alone (``docs/ring.md``).
+for changes of all correctors; for skews alone the measured excess is about a
+third of it (``docs/ring.md``).
 """
 
 from __future__ import annotations

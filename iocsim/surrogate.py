@@ -199,19 +199,18 @@ class LinearSurrogate:
         x_ref = ring.correctors()
         env0 = ring.envelope()
         (t0, b0, u0, _), diffs = self._responses(x_ref)
-        self._emit = self._emittance_model(t0, diffs)
+        e = self._emittance_model(t0, diffs)
         eps_a, emit0 = float(env0.mode_emittances[0]), float(env0.mode_emittances[1])
         self.uncoupled_emittance = eps_a - emit0
-        self.jacobian, self.residual0 = self._emit.r, self._emit.c
-        self.linear_offset = self._emit.rest
+        self.jacobian, self.residual0, self.linear_offset = e.r, e.c, e.rest
         # Feed-down: a vertical orbit change dy in a sextupole kicks horizontally by b2 L dy^2.  The optics
         # that kick makes changes how the whole change couples; it is linearised once more with the kicks
-        # of a mean-square change at the edge of the range applied, and scaled per change by the projection
-        # of its own kicks onto those.
+        # of a reference change (rms feed_down_kick_rad on every kicker) applied, and scaled per change by
+        # the projection of its own kicks onto those.
         orbit_sext = np.column_stack(diffs[5][: self._nk])  # (n_sext, n_kickers) vertical response
         mean_square = self.options["feed_down_kick_rad"] ** 2
-        edge_kicks = self._b2l * (orbit_sext**2 @ np.full(self._nk, mean_square))
-        with self._sextupole_kicks(edge_kicks):
+        reference_kicks = self._b2l * (orbit_sext**2 @ np.full(self._nk, mean_square))
+        with self._sextupole_kicks(reference_kicks):
             t1, diffs1 = self._responses(x_ref)
             fed = self._emittance_model(t1[0], diffs1)
         self._beta_y = float(gauge_fixed_amatrix(env0.m66)[0][2, 2] ** 2)
@@ -222,10 +221,10 @@ class LinearSurrogate:
         self._bpm0, self._jbpm, self._und0, self._jund = b0, np.column_stack(diffs[3]), u0, np.column_stack(diffs[4])
         # fed - p = f0 + 2 g.dx + dx.H.dx, H nearly of rank one (the distance to the sum resonance).  The
         # share of a change dk is edge.(b2 L (R dk)^2) / |edge|^2 = |F dk|^2 (its weights b2^2 L^2 are >= 0).
-        e, n = self._emit, len(x_ref)
+        n = len(x_ref)
         self.feed_down0 = float(fed.c @ fed.c) + fed.rest - float(e.c @ e.c) - e.rest
         fed_signs, fed_rows = leading_squares(fed.r.T @ fed.r - e.r.T @ e.r)
-        weights = edge_kicks * self._b2l / float(edge_kicks @ edge_kicks)
+        weights = reference_kicks * self._b2l / float(reference_kicks @ reference_kicks)
         _, share_rows = leading_squares(orbit_sext.T @ (weights[:, None] * orbit_sext))
         self.share_rows = np.hstack([share_rows, np.zeros((len(share_rows), n - self._nk))])
         blocks = [e.r, np.column_stack(diffs[2]), (fed.r.T @ fed.c - e.r.T @ e.c)[None, :], fed_rows, self.share_rows]
@@ -241,7 +240,7 @@ class LinearSurrogate:
         self._grad_row = int(ends[1])
         self.reference = x_ref
         self._x, self._dx = x_ref.copy(), np.zeros_like(x_ref)
-        self._linear = float(self._emit.c @ self._emit.c) + self.linear_offset
+        self._linear = float(e.c @ e.c) + e.rest
         self._feed_down = 0.0
         self._emittance, self._size = emit0, ring.beam_size()
 
