@@ -46,6 +46,7 @@ class Envelope:
     r66: np.ndarray  #: equilibrium beam matrix
     mode_emittances: np.ndarray  #: (3,) normal-mode emittances [m rad], without the quantum floor
     transfers: np.ndarray  #: (n, 6, 6) T_i, from each radiating element's exit to the end
+    entrance_transfers: np.ndarray  #: (n, 6, 6) the same from each radiating element's entrance
     diffusion: np.ndarray  #: (n, 6, 6) D_i
 
 
@@ -145,12 +146,13 @@ def equilibrium(ring: at.Lattice, rad: np.ndarray, orbits: np.ndarray, mats: np.
     diff = np.stack([diffusion_matrix(ring[i], orbits[i], energy=energy, particle=particle) for i in rad])
     mring = mats[-1]
     transfers = mring @ np.linalg.inv(mats[rad + 1])
+    entrance_transfers = mring @ np.linalg.inv(mats[rad])
     bcum = np.einsum("nij,njk,nlk->il", transfers, diff, transfers)
     ainv = np.linalg.inv(mring)
     r66 = solve_sylvester(ainv, -mring.T, ainv @ bcum)
     r66 = 0.5 * (r66 + r66.T)
     emit = at.get_tunes_damp(mring, r66).mode_emittances
-    return Envelope(orbits[0], mring, r66, np.asarray(emit), transfers, diff)
+    return Envelope(orbits[0], mring, r66, np.asarray(emit), transfers, entrance_transfers, diff)
 
 
 def gauge_fixed_amatrix(m66: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -171,6 +173,11 @@ def gauge_fixed_amatrix(m66: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return a, lam
 
 
+#: The symplectic form of one plane, and of the three (x, px, y, py, delta, ct).
+SYMPLECTIC_2 = np.array([[0.0, 1.0], [-1.0, 0.0]])
+SYMPLECTIC_6 = np.kron(np.eye(3), SYMPLECTIC_2)
+
+
 @dataclass(frozen=True)
 class ModeTerms:
     """The pieces of the vertical emittance and beam size that vary smoothly with the correctors.
@@ -185,25 +192,43 @@ class ModeTerms:
     ``r`` = (a_i l_i) flattened is nearly linear in the correctors; ``a`` is
     kept for the indefinite remainder S_i, which pyAT's fourth-order
     integrator (negative weights) leaves in the diffusion matrices.
+
+    ``r_x`` is the part of ``r`` that reaches the vertical mode through its
+    horizontal components (the coupling of the horizontal dispersion), the rest
+    is the vertical dispersion: with A_i = T_i^-1 A the normal-mode matrix at
+    element i, a_i l_i = -S_2 A_i[:, 2:4]^T S l_i, where the energy kick reaches
+    the mode through its path-length row, A_i[5, 2:4] ~ A_i[0:4, 2:4]^T S_4 eta_i,
+    whose horizontal rows are kept.
     """
 
     r: np.ndarray  #: (2 n,) principal emittance residual
     a: np.ndarray  #: (n, 2, 6) scaled vertical-mode rows
     s_rest: np.ndarray  #: (n, 6, 6) the remainder S_i
     s: np.ndarray  #: (4,) beam-size residual of the other two modes
+    r_x: np.ndarray  #: (2 n,) the part of r through the vertical mode's horizontal components
+    decrement: float  #: 1 - |lambda_y|^2, the vertical mode's radiation damping per turn
 
 
 def mode_terms(env: Envelope) -> ModeTerms:
     """Split the envelope at the start into the smooth terms of :class:`ModeTerms`."""
     amat, lam = gauge_fixed_amatrix(env.m66)
-    a = (np.linalg.inv(amat) @ env.transfers)[:, 2:4, :] / np.sqrt(2.0 * (1.0 - abs(lam[1]) ** 2))
+    decrement = 1.0 - abs(lam[1]) ** 2
+    norm = np.sqrt(2.0 * decrement)
+    a = (np.linalg.inv(amat) @ env.transfers)[:, 2:4, :] / norm
     d = env.diffusion
     lvec = d[:, :, 4] / np.sqrt(d[:, 4:5, 4])
     rest = d - lvec[:, :, None] * lvec[:, None, :]
     r = np.einsum("nij,nj->ni", a, lvec).ravel()
+    # horizontal part: A_i = T_i^-1 A; the dispersion from its longitudinal columns, A_i[0:4, 4:6] = eta A_i[4, 4:6]
+    a_i = np.linalg.solve(env.transfers, np.broadcast_to(amat, env.transfers.shape))
+    z = a_i[:, 4, 4:6]
+    eta_x = np.einsum("nij,nj->ni", a_i[:, 0:2, 4:6], z) / np.sum(z * z, axis=1)[:, None]
+    sl = lvec @ SYMPLECTIC_6.T
+    through_x = sl[:, 0:2] + (eta_x @ SYMPLECTIC_2.T) * sl[:, 5:6]
+    r_x = -np.einsum("ij,nkj,nk->ni", SYMPLECTIC_2, a_i[:, 0:2, 2:4], through_x).ravel() / norm
     ex, _, ez = np.clip(env.mode_emittances, 0.0, None)
     s = np.concatenate([np.sqrt(ex) * amat[2, 0:2], np.sqrt(ez) * amat[2, 4:6]])
-    return ModeTerms(r, a, rest, s)
+    return ModeTerms(r, a, rest, s, r_x, float(decrement))
 
 
 def quantum_floor(ring4: at.Lattice) -> tuple[float, float]:

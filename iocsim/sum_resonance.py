@@ -38,6 +38,25 @@ def mode_mixing(linear: float, eps_free: float) -> float:
     return 0.5 * eps_free * x / (root * (1.0 + root))  # (1 - x)^-1/2 - 1 without the cancellation
 
 
+def split_mixing(coupling: float, cross: float, rest: float, eps_free: float) -> float:
+    """Vertical-mode emittance [m rad] from the lowest-order parts of ``|c + d|^2 + rest``.
+
+    ``c`` reaches the vertical mode through its horizontal components, which the
+    sum resonance scales by ``sinh theta / (u / 2)``; the vertical dispersion
+    ``d`` (and the remainder) through its vertical ones, scaled by ``cosh theta``:
+
+        eps_y = F_c |c|^2 + 2 (F_c F_d)^1/2 c.d + F_d (|d|^2 + rest),
+        F_c = eps_0 sinh^2 theta / |c|^2,   F_d = cosh^2 theta = 1 + sinh^2 theta,
+
+    with ``eps_0 sinh^2 theta`` = :func:`mode_mixing` of ``coupling`` = |c|^2.
+    """
+    if coupling <= 0.0:
+        return coupling + 2.0 * cross + rest
+    mixed = mode_mixing(coupling, eps_free)
+    f_c, f_d = mixed / coupling, 1.0 + mixed / eps_free
+    return mixed + 2.0 * math.sqrt(f_c * f_d) * cross + f_d * rest
+
+
 def unmix(emittance: float, eps_free: float) -> float:
     """Inverse of :func:`mode_mixing`: the lowest-order value of a vertical emittance."""
     z = 2.0 * emittance / eps_free

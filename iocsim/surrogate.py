@@ -51,15 +51,17 @@ from __future__ import annotations
 import contextlib
 import math
 from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from tuner.config import check_keys
 
+from .damping import QuadrupoleDamping
 from .envelope import gauge_fixed_amatrix, mode_terms
 from .ring import check_corrector_values
-from .sum_resonance import StopbandError, mode_mixing, unmix
+from .sum_resonance import StopbandError, split_mixing
 
 if TYPE_CHECKING:
     from .ring import SimulatedRing
@@ -95,18 +97,42 @@ class SurrogateRangeError(ValueError):
     """A corrector setting lies outside the surrogate's validated range."""
 
 
+@dataclass(frozen=True)
+class Quadratic:
+    """``e0 + 2 g.dx + dx.H.dx`` (``g`` the half-gradient, ``H`` the half-Hessian)."""
+
+    e0: float
+    g: np.ndarray
+    h: np.ndarray
+
+    def scaled(self, factor: float) -> Quadratic:
+        return Quadratic(factor * self.e0, factor * self.g, factor * self.h)
+
+
 class SumOfSquares:
     """``|c + R dx|^2 + rest``: a convex quadratic in sum-of-squares form."""
 
-    def __init__(self, e0: float, grad_half: np.ndarray, hess_half: np.ndarray):
-        """From ``e0 + 2 g.dx + dx.H.dx`` (``grad_half`` = g, ``hess_half`` = H)."""
-        w, v = np.linalg.eigh(0.5 * (hess_half + hess_half.T))
+    def __init__(self, q: Quadratic):
+        w, v = np.linalg.eigh(0.5 * (q.h + q.h.T))
         keep = w > max(w.max(), 0.0) * 1e-14
         w = np.where(keep, w, 0.0)
         self.r = np.sqrt(w)[:, None] * v.T
-        proj = v.T @ grad_half
+        proj = v.T @ q.g
         self.c = np.where(keep, proj / np.where(keep, np.sqrt(w), 1.0), 0.0)
-        self.rest = float(e0 - self.c @ self.c)
+        self.rest = float(q.e0 - self.c @ self.c)
+
+
+def reference_scale(p: Quadratic, coupling: Quadratic, cross: Quadratic, emittance: float, eps_free: float) -> float:
+    """The factor on all three that makes :func:`split_mixing` of them ``emittance`` at the reference."""
+    factor = emittance / p.e0
+    for _ in range(50):
+        rest = p.e0 - coupling.e0 - 2.0 * cross.e0
+        mixed = split_mixing(factor * coupling.e0, factor * cross.e0, factor * rest, eps_free)
+        step = emittance / mixed
+        factor *= step
+        if abs(step - 1.0) < 1e-14:
+            break
+    return factor
 
 
 class LinearSurrogate:
@@ -115,10 +141,11 @@ class LinearSurrogate:
     Has the reading methods of :class:`~iocsim.ring.SimulatedRing`.  The
     linear emittance is ``|residual0 + jacobian @ dx|^2 + linear_offset`` with
     ``jacobian`` (81 x 81), so its Gauss-Newton Hessian is
-    ``2 jacobian.T @ jacobian``; the vertical emittance is the
-    :func:`mode_mixing` (larger by ``3 p / eps_0``, under 1e-3 near the
-    reference) of it plus the feed-down, ``|share_rows @ dx|^2 (feed_down0 +
-    O(dx))``, plus the quantum floor.  Building takes 4 x 81 full evaluations.
+    ``2 jacobian.T @ jacobian``; the vertical emittance is its
+    :func:`split_mixing` (larger by about ``3 p / eps_0``, under 1e-3 near the
+    reference) with the feed-down ``|share_rows @ dx|^2 (feed_down0 + O(dx))``
+    added to the coupling part, times the quadrupoles' change of the vertical
+    damping, plus the quantum floor.  Building takes 4 x 81 full evaluations.
     """
 
     def __init__(self, ring: SimulatedRing, **options: Any):
@@ -133,21 +160,28 @@ class LinearSurrogate:
         self._limits = range_limits(self.options, self._nk, len(self.corrector_names))
         self._sexts = np.asarray(ring.layout.sexts)
         self._b2l = np.array([ring.lattice[i].PolynomB[2] * ring.lattice[i].Length for i in self._sexts])
+        self._quads = QuadrupoleDamping(ring.lattice, ring._rad)
         self._linearise()
 
-    def _probe(self) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray]:
+    def _probe(self) -> tuple[Any, ...]:
         ring = self._ring
         orbit = ring.closed_orbit()
+        env = ring.envelope()
         y_sext = 0.5 * (orbit[self._sexts, 2] + orbit[self._sexts + 1, 2])  # at the sextupoles' centres
-        return mode_terms(ring.envelope()), ring.bpm_readings(), ring.undulator_bpm_readings(), y_sext
+        return (mode_terms(env), ring.bpm_readings(), ring.undulator_bpm_readings(), y_sext,
+                self._quads.terms(env, orbit))
 
-    def _responses(self, x_ref: np.ndarray) -> tuple[tuple[Any, ...], list[list[np.ndarray]]]:
-        """The probe at ``x_ref`` and the central differences over the 81 correctors of what it holds."""
+    def _responses(self, x_ref: np.ndarray) -> tuple[tuple[Any, ...], list[list[Any]]]:
+        """The probe at ``x_ref`` and the central differences over the 81 correctors of what it holds.
+
+        The differences, in order: r, a, s, r_x, the decrement, the BPMs, the undulator BPMs, y at the
+        sextupoles, the quadrupoles' damping terms.
+        """
         ring = self._ring
         steps = np.where(np.arange(len(x_ref)) < self._nk, self.options["kick_step_rad"],
                          self.options["skew_step_per_m"])
         ref = self._probe()
-        diffs: list[list[Any]] = [[] for _ in range(6)]  # r, a, s, BPMs, undulator BPMs, y at sextupoles
+        diffs: list[list[Any]] = [[] for _ in range(9)]
         try:
             with ring._solver.parsed_once():
                 for j, h in enumerate(steps):
@@ -158,25 +192,32 @@ class LinearSurrogate:
                     x[j] -= 2 * h
                     ring.set_correctors(x)
                     tm, *minus = self._probe()
-                    pairs = [(tp.r, tm.r), (tp.a, tm.a), (tp.s, tm.s), *zip(plus, minus)]
+                    pairs = [(tp.r, tm.r), (tp.a, tm.a), (tp.s, tm.s), (tp.r_x, tm.r_x),
+                             (tp.decrement, tm.decrement), *zip(plus, minus)]
                     for out, (a, b) in zip(diffs, pairs):
                         out.append((a - b) / (2 * h))
         finally:
             ring.set_correctors(x_ref)
         return ref, diffs
 
-    def _emittance_model(self, t0: Any, diffs: list[list[np.ndarray]]) -> SumOfSquares:
-        """The linear emittance ``p`` of one linearisation, scaled to the full model's at the reference."""
-        env0 = self._ring.envelope()
-        jr, g = np.column_stack(diffs[0]), np.stack(diffs[1])  # (2n, 81), (81, n, 2, 6)
+    def _emittance_parts(self, t0: Any, diffs: list[list[Any]]) -> tuple[Quadratic, Quadratic, Quadratic]:
+        """The linear emittance p, its mixed coupling part ``|c|^2`` and the cross term ``c.d`` (``r = c + d``).
+
+        ``c`` is the part of the residual through the vertical mode's horizontal components at the
+        reference and from the skew quadrupoles.  The kickers' part of it (their orbit's skew fields in the
+        sextupoles) is local, not sum-resonant, and goes to ``d`` (``docs/ring.md``).
+        """
+        jr, g, jc = np.column_stack(diffs[0]), np.stack(diffs[1]), np.column_stack(diffs[3])  # g: (81, n, 2, 6)
+        jc[:, : self._nk] = 0.0
         srest = t0.s_rest
         rest0 = float(np.einsum("nij,njk,nik->", t0.a, srest, t0.a))
         grad = jr.T @ t0.r + np.einsum("jnab,nbc,nac->j", g, srest, t0.a, optimize=True)
         hess = jr.T @ jr + np.einsum("jnab,nbc,knac->jk", g, srest, g, optimize=True)
-        eps_a, emit0 = float(env0.mode_emittances[0]), float(env0.mode_emittances[1])
-        p0 = float(t0.r @ t0.r) + rest0
-        scale = unmix(emit0, eps_a - emit0) / p0
-        return SumOfSquares(scale * p0, scale * grad, scale * hess)
+        c0, d0, jd = t0.r_x, t0.r - t0.r_x, jr - jc
+        cross = jc.T @ jd
+        return (Quadratic(float(t0.r @ t0.r) + rest0, grad, hess),
+                Quadratic(float(c0 @ c0), jc.T @ c0, jc.T @ jc),
+                Quadratic(float(c0 @ d0), 0.5 * (jc.T @ d0 + jd.T @ c0), 0.5 * (cross + cross.T)))
 
     @contextlib.contextmanager
     def _sextupole_kicks(self, kicks: np.ndarray) -> Iterator[None]:
@@ -198,27 +239,29 @@ class LinearSurrogate:
         ring = self._ring
         x_ref = ring.correctors()
         env0 = ring.envelope()
-        (t0, b0, u0, _), diffs = self._responses(x_ref)
-        e = self._emittance_model(t0, diffs)
+        (t0, b0, u0, _, q0), diffs = self._responses(x_ref)
         eps_a, emit0 = float(env0.mode_emittances[0]), float(env0.mode_emittances[1])
         self.uncoupled_emittance = eps_a - emit0
+        p, coupling, cross = self._emittance_parts(t0, diffs)
+        scale = reference_scale(p, coupling, cross, emit0, self.uncoupled_emittance)
+        e = SumOfSquares(p.scaled(scale))
         self.jacobian, self.residual0, self.linear_offset = e.r, e.c, e.rest
         # Feed-down: a vertical orbit change dy in a sextupole kicks horizontally by b2 L dy^2.  The optics
         # that kick makes changes how the whole change couples; it is linearised once more with the kicks
         # of a reference change (rms feed_down_kick_rad on every kicker) applied, and scaled per change by
         # the projection of its own kicks onto those.
-        orbit_sext = np.column_stack(diffs[5][: self._nk])  # (n_sext, n_kickers) vertical response
+        orbit_sext = np.column_stack(diffs[7][: self._nk])  # (n_sext, n_kickers) vertical response
         mean_square = self.options["feed_down_kick_rad"] ** 2
         reference_kicks = self._b2l * (orbit_sext**2 @ np.full(self._nk, mean_square))
         with self._sextupole_kicks(reference_kicks):
             t1, diffs1 = self._responses(x_ref)
-            fed = self._emittance_model(t1[0], diffs1)
+            fed = SumOfSquares(self._emittance_parts(t1[0], diffs1)[0].scaled(scale))
         self._beta_y = float(gauge_fixed_amatrix(env0.m66)[0][2, 2] ** 2)
         size2 = float(env0.r66[2, 2])
         other = size2 - self._beta_y * emit0
         self._s_scale = other / float(t0.s @ t0.s) if t0.s @ t0.s > 0 else 1.0
         self._size_floor = ring.beam_size() ** 2 - size2
-        self._bpm0, self._jbpm, self._und0, self._jund = b0, np.column_stack(diffs[3]), u0, np.column_stack(diffs[4])
+        self._bpm0, self._jbpm, self._und0, self._jund = b0, np.column_stack(diffs[5]), u0, np.column_stack(diffs[6])
         # fed - p = f0 + 2 g.dx + dx.H.dx, H nearly of rank one (the distance to the sum resonance).  The
         # share of a change dk is edge.(b2 L (R dk)^2) / |edge|^2 = |F dk|^2 (its weights b2^2 L^2 are >= 0).
         n = len(x_ref)
@@ -227,21 +270,31 @@ class LinearSurrogate:
         weights = reference_kicks * self._b2l / float(reference_kicks @ reference_kicks)
         _, share_rows = leading_squares(orbit_sext.T @ (weights[:, None] * orbit_sext))
         self.share_rows = np.hstack([share_rows, np.zeros((len(share_rows), n - self._nk))])
-        blocks = [e.r, np.column_stack(diffs[2]), (fed.r.T @ fed.c - e.r.T @ e.c)[None, :], fed_rows, self.share_rows]
+        # The split of p for the mixing, and the quadrupoles' second-order change of the vertical damping.
+        coupling, cross = coupling.scaled(scale), cross.scaled(scale)
+        self.coupling0, self.cross0 = coupling.e0, cross.e0
+        self.decrement0 = t0.decrement
+        damping = self._quads.second_order(q0, np.column_stack(diffs[8]))
+        squares = [leading_squares(q) for q in (coupling.h, cross.h, damping)]
+        linear = [(fed.r.T @ fed.c - e.r.T @ e.c), coupling.g, cross.g, np.array(diffs[4])]
+        blocks = [e.r, np.column_stack(diffs[2]), fed_rows, self.share_rows, *(rows for _, rows in squares),
+                  np.vstack(linear)]
         ends = np.cumsum([len(b) for b in blocks])
         self._stack = np.vstack(blocks)
         self._offsets = np.concatenate([e.c, t0.s, np.zeros(ends[-1] - ends[1])])
-        # One product gives the four sums of squares: residual, size residual, signed feed-down rows, share.
-        self._gather = np.zeros((4, ends[-1]))
-        self._gather[0, : ends[0]] = 1.0
-        self._gather[1, ends[0] : ends[1]] = 1.0
-        self._gather[2, ends[2] : ends[3]] = fed_signs
-        self._gather[3, ends[3] :] = 1.0
-        self._grad_row = int(ends[1])
+        # One product gives the sums of squares (residual, size residual, signed feed-down rows, share,
+        # signed coupling, cross and damping rows) and the four linear terms (the last rows).
+        signs = [np.ones(len(e.r)), np.ones(len(t0.s)), fed_signs, np.ones(len(share_rows)),
+                 *(sign for sign, _ in squares)]
+        self._gather = np.zeros((len(signs), ends[-1]))
+        for k, sign in enumerate(signs):
+            self._gather[k, ends[k] - len(sign) : ends[k]] = sign
+        self._linear_rows = slice(int(ends[-2]), int(ends[-1]))
         self.reference = x_ref
         self._x, self._dx = x_ref.copy(), np.zeros_like(x_ref)
         self._linear = float(e.c @ e.c) + e.rest
-        self._feed_down = 0.0
+        self._feed_down, self._damping = 0.0, 1.0
+        self._coupling, self._cross, self._decrement = self.coupling0, self.cross0, self.decrement0
         self._emittance, self._size = emit0, ring.beam_size()
 
     # -- corrector access ---------------------------------------------------
@@ -276,17 +329,25 @@ class LinearSurrogate:
                 self._linearise()
                 dx = v - self.reference
         u = self._offsets + self._stack @ dx
-        linear, size_sq, fed_sq, share = (self._gather @ (u * u)).tolist()
+        linear, size_sq, fed_sq, share, coupling_sq, cross_sq, damping_sq = (self._gather @ (u * u)).tolist()
+        fed_g, coupling_g, cross_g, decrement_g = u[self._linear_rows].tolist()
         linear += self.linear_offset
-        feed_down = share * (self.feed_down0 + 2.0 * u.item(self._grad_row) + fed_sq)
+        feed_down = share * (self.feed_down0 + 2.0 * fed_g + fed_sq)
         if not math.isfinite(linear + feed_down):  # NaN passes the range test; it ends here
             check_corrector_values(v, n)
+        coupling = self.coupling0 + 2.0 * coupling_g + coupling_sq
+        cross = self.cross0 + 2.0 * cross_g + cross_sq
+        decrement = self.decrement0 + decrement_g  # the linear part is in the residual's normalisation
+        damping = decrement / (decrement + damping_sq)
         try:
-            emittance = mode_mixing(linear + feed_down, self.uncoupled_emittance)
+            emittance = damping * split_mixing(coupling + feed_down, cross, linear - coupling - 2.0 * cross,
+                                               self.uncoupled_emittance)
         except StopbandError as exc:
             raise SurrogateRangeError(str(exc)) from exc
         size2 = self._beta_y * emittance + self._s_scale * size_sq
-        self._x, self._dx, self._linear, self._feed_down, self._emittance = v, dx, linear, feed_down, emittance
+        self._x, self._dx, self._linear, self._feed_down = v, dx, linear, feed_down
+        self._coupling, self._cross, self._decrement = coupling, cross, decrement + damping_sq
+        self._damping, self._emittance = damping, emittance
         self._size = math.sqrt(max(size2, 0.0) + self._size_floor)
 
     # -- readings -----------------------------------------------------------
@@ -298,8 +359,24 @@ class LinearSurrogate:
         """The sextupoles' feed-down of the kicks' orbit, added to the linear emittance [m rad]."""
         return self._feed_down
 
+    def coupling_emittance(self) -> float:
+        """The mixed part of the linear emittance, ``|c|^2`` [m rad] (see :meth:`_emittance_parts`)."""
+        return self._coupling
+
+    def cross_emittance(self) -> float:
+        """The cross term ``c.d`` of the linear emittance [m rad]."""
+        return self._cross
+
+    def vertical_decrement(self) -> float:
+        """The vertical mode's damping per turn, ``1 - |lambda_y|^2``, with the quadrupoles' second order."""
+        return self._decrement
+
+    def damping_factor(self) -> float:
+        """The factor on the emittance from the quadrupoles' second-order change of the vertical damping."""
+        return self._damping
+
     def vertical_emittance(self) -> float:
-        """Vertical emittance [m rad]: :func:`mode_mixing` of linear plus feed-down, plus the quantum floor."""
+        """Vertical emittance [m rad]: the mixed linear emittance and feed-down, damped, plus the quantum floor."""
         return self._emittance + self.quantum_floor
 
     def beam_size(self) -> float:

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from iocsim.sum_resonance import StopbandError, mode_mixing, unmix
+from iocsim.envelope import gauge_fixed_amatrix
+from iocsim.sum_resonance import StopbandError, mode_mixing, split_mixing, unmix
 from iocsim.surrogate import SurrogateRangeError, leading_squares
 
 
@@ -56,18 +57,72 @@ def test_linear_emittance_is_the_gauss_newton_form(ring_surrogate):
     assert curvature == pytest.approx(2 * (j @ dx) @ (j @ dx), rel=1e-8, abs=0)
 
 
-def test_vertical_emittance_is_the_mode_mixing_of_linear_plus_feed_down(ring_seed1, ring_surrogate):
+def test_vertical_emittance_is_the_damped_split_mixing_of_its_parts(ring_seed1, ring_surrogate):
     s = ring_surrogate
     s.set_correctors(s.reference + np.r_[np.full(57, 40e-6), np.full(24, -4e-4)])
     try:
-        assert s.feed_down_emittance() != 0.0
-        mixed = mode_mixing(s.linear_emittance() + s.feed_down_emittance(), s.uncoupled_emittance)
-        assert s.vertical_emittance() == pytest.approx(mixed + ring_seed1.quantum_floor, rel=1e-12, abs=0)
-        assert 1e-3 < s.vertical_emittance() / (s.linear_emittance() + ring_seed1.quantum_floor) - 1 < 0.1
+        assert s.feed_down_emittance() != 0.0 and s.damping_factor() != 1.0
+        coupling, cross, linear = s.coupling_emittance(), s.cross_emittance(), s.linear_emittance()
+        assert 0.0 < coupling < linear
+        mixed = split_mixing(coupling + s.feed_down_emittance(), cross, linear - coupling - 2 * cross,
+                             s.uncoupled_emittance)
+        assert s.vertical_emittance() == pytest.approx(s.damping_factor() * mixed + ring_seed1.quantum_floor,
+                                                       rel=1e-12, abs=0)
+        assert 1e-4 < mixed / (linear + s.feed_down_emittance()) - 1 < 0.1  # the mixing raises it
+        assert 1e-4 < 1 - s.damping_factor() < 0.05  # the orbit in the quadrupoles lowers the damping
     finally:
         s.set_correctors(s.reference)
     env = ring_seed1.envelope()
     assert s.uncoupled_emittance == pytest.approx(env.mode_emittances[0] - env.mode_emittances[1], rel=1e-6, abs=0)
+    assert s.damping_factor() == 1.0
+
+
+def test_split_mixing_scales_coupling_by_sinh_and_dispersion_by_cosh():
+    eps0, c2, cd, d2 = 9e-8, 2e-10, -3e-11, 1.5e-10
+    theta = 0.5 * np.arctanh(np.sqrt(4 * c2 / eps0))
+    gain_c, gain_d = np.sinh(theta) / np.sqrt(c2 / eps0), np.cosh(theta)  # |c| = sqrt(eps0) u / 2 to first order
+    expected = gain_c**2 * c2 + 2 * gain_c * gain_d * cd + gain_d**2 * d2
+    assert split_mixing(c2, cd, d2, eps0) == pytest.approx(expected, rel=1e-12, abs=0)
+    assert split_mixing(c2, 0.0, 0.0, eps0) == pytest.approx(mode_mixing(c2, eps0), rel=1e-14, abs=0)
+    assert split_mixing(0.0, 0.0, d2, eps0) == d2
+
+
+def test_modelled_vertical_damping_follows_the_full_model(ring_seed1, ring_surrogate):
+    """The quadrupoles' second-order change of the damping, against 1 - |lambda_y|^2 of the full ring."""
+    ring, s = ring_seed1, ring_surrogate
+    rng = np.random.default_rng(5)
+    d0 = s.vertical_decrement()
+    changes, errors = [], []
+    try:
+        for _ in range(4):
+            x = s.reference + np.r_[rng.uniform(-50e-6, 50e-6, 57), rng.uniform(-5e-4, 5e-4, 24)]
+            ring.set_correctors(x)
+            s.set_correctors(x)
+            full = 1 - abs(gauge_fixed_amatrix(ring.envelope().m66)[1][1]) ** 2
+            changes.append(abs(full / d0 - 1))
+            errors.append(abs(s.vertical_decrement() / full - 1))
+    finally:
+        ring.set_correctors(s.reference)
+        s.set_correctors(s.reference)
+    assert max(changes) > 2e-3  # the damping moves by more than the model's error ...
+    assert max(errors) < 0.25 * max(changes), (errors, changes)  # ... which is a fraction of that move
+
+
+@pytest.mark.parametrize("kicks, skews", [(True, False), (False, True)])
+def test_kicks_alone_and_skews_alone_within_tolerance(ring_seed1, ring_surrogate, kicks, skews):
+    ring, s = ring_seed1, ring_surrogate
+    rng = np.random.default_rng(17)
+    errors = []
+    try:
+        for _ in range(3):
+            dx = _random_change(rng, 50e-6, 5e-4) * np.r_[np.full(57, float(kicks)), np.full(24, float(skews))]
+            ring.set_correctors(s.reference + dx)
+            s.set_correctors(s.reference + dx)
+            errors.append(abs(s.vertical_emittance() / ring.vertical_emittance() - 1))
+    finally:
+        ring.set_correctors(s.reference)
+        s.set_correctors(s.reference)
+    assert max(errors) < 0.005, errors
 
 
 def test_feed_down_comes_from_the_kicks_only(ring_surrogate):
@@ -93,8 +148,10 @@ def test_feed_down_brings_kick_changes_closer_to_the_full_model(ring_seed1, ring
             s.set_correctors(x)
             full = ring.vertical_emittance()
             with_term.append(abs(s.vertical_emittance() / full - 1))
-            lower = mode_mixing(s.linear_emittance(), s.uncoupled_emittance) + ring.quantum_floor
-            without.append(abs(lower / full - 1))
+            mixed = split_mixing(s.coupling_emittance(), s.cross_emittance(),
+                                 s.linear_emittance() - s.coupling_emittance() - 2 * s.cross_emittance(),
+                                 s.uncoupled_emittance)
+            without.append(abs((s.damping_factor() * mixed + ring.quantum_floor) / full - 1))
     finally:
         ring.set_correctors(s.reference)
         s.set_correctors(s.reference)
