@@ -1,15 +1,13 @@
-"""The sum-resonance mode mixing the surrogate applies to its linear emittance (plus feed-down).
+"""The sum-resonance mode mixing the surrogate applies to its linear emittance.
 
 The tunes (Qx, Qy) = (11.29, 8.79) sit 0.08 above the sum resonance
 Qx + Qy = 20.  In the single-resonance picture coupling rotates the normal
 modes hyperbolically, ``tanh 2 theta = u = |C+| / Delta+``, and the vertical
 mode takes ``eps_0 sinh^2 theta`` of the uncoupled horizontal emittance
-``eps_0`` (the sum resonance keeps eps_a - eps_b).  The linear residual of
-:mod:`iocsim.surrogate`, of second order in the coupling, is the first term
-``eps_0 u^2 / 4`` of it; the next, ``3 p^2 / eps_0``, is 1-2% at the edge of
-the surrogate's range.  On the full ring that coefficient is right on average
-for changes of all correctors; for skews alone the measured excess is about a
-third of it (``docs/ring.md``).
+``eps_0`` (the sum resonance keeps eps_a - eps_b): :func:`mode_mixing` of its
+lowest-order value ``eps_0 u^2 / 4``.  :func:`split_mixing` applies the same
+rotation to a residual with a vertical-dispersion part, which grows as
+``cosh theta`` instead (``docs/ring.md``).
 """
 
 from __future__ import annotations

@@ -15,32 +15,37 @@ eigen-decomposition of H (negative eigenvalues, all tiny, set to zero), so the
 Gauss-Newton Hessian is ``2 R^T R``.
 
 Near the sum resonance (Qx + Qy = 20.08) the single-resonance picture has the
-coupling mix the modes by a hyperbolic rotation ``tanh 2 theta = |C+| / Delta+``,
-and the vertical mode take ``eps_y = eps_0 sinh^2 theta`` of the uncoupled
-horizontal emittance ``eps_0 = eps_a - eps_b``.  The linear residual is the
-first term ``eps_0 u^2 / 4`` (``u = tanh 2 theta``) of
+coupling mix the modes by a hyperbolic rotation ``tanh 2 theta = |C+| / Delta+``:
+the vertical mode's horizontal components grow as ``sinh theta``, its vertical
+ones as ``cosh theta``.  The residual is split accordingly, ``r = c + d``, with
+``c`` the part through the mode's horizontal components (``ModeTerms.r_x``) at
+the reference and from the skew quadrupoles, and :func:`split_mixing` scales
+``|c|^2``, ``c.d`` and ``|d|^2`` (the linear emittance is their sum).  The
+kickers' horizontal part stays in ``d``: their orbit's skew fields in the
+sextupoles couple locally, and measured on the full ring they move neither the
+eigen-tunes' sum nor ``|c|^2`` the way a sum-resonant coupling does.
 
-    eps_y = (eps_0 / 2) ((1 - 4 p / eps_0)^-1/2 - 1) = p + 3 p^2 / eps_0 + ...,
+The feed-down ``f``, added to ``|c|^2``, is the kicks' own nonlinearity: a
+vertical orbit change ``dy`` in a sextupole kicks horizontally by
+``b2 L dy^2``, and the optics that kick makes changes how the whole change
+couples (mostly the distance to the sum resonance).  The model is linearised a
+second time with the sextupole kicks of a reference change (rms
+``feed_down_kick_rad`` on every kicker) applied, giving ``p_fed``, and
+``f = share(dk) (p_fed - p)(dx)``, where the share ``|F dk|^2`` projects a
+change's own kicks ``b2 L (R dk)^2`` (``R`` the kickers' vertical orbit
+response at the sextupoles) onto the reference ones.  Skews alone move no
+orbit and get none.
 
-which :func:`~iocsim.sum_resonance.mode_mixing` applies to ``p + f``.  The
-feed-down ``f`` is the kicks' own nonlinearity: a vertical orbit change ``dy``
-in a sextupole kicks horizontally by ``b2 L dy^2``, and the optics that kick
-makes changes how the whole change couples (mostly the distance to the sum
-resonance).  The model is linearised a second time with the sextupole kicks of
-a reference change (rms ``feed_down_kick_rad`` on every kicker) applied, giving
-``p_fed``, and ``f = share(dk) (p_fed - p)(dx)``, where the share
-``|F dk|^2`` projects a change's own kicks ``b2 L (R dk)^2`` (``R`` the
-kickers' vertical orbit response at the sextupoles) onto the reference ones.
-Skews alone move no orbit and get none.  The mixing overshoots for skews alone
-(measured excess about a third of its ``3 p^2 / eps_0``), which is what is left
-at the edge (``docs/ring.md``).  The beam size is
+The orbit also makes the quadrupoles radiate, which changes the vertical
+damping at second order (:mod:`iocsim.damping`); the emittance is divided by
+that change, ``d_lin / (d_lin + dx.M.dx)``.  The beam size is
 ``sigma_y^2 = beta_y eps_y(dx) + |s0 + K dx|^2``, with the vertical mode's ``beta_y``
 at the VBSM held at its value at the reference (``A[2, 2]^2`` of the gauge-fixed
 normal-mode matrix: the magnet errors beat it by about 2e-3 from the design,
 the correctors change it by well under 1e-3); small scale factors make both
-exact at the reference point.  One evaluation is one product of about 120 x 81
-(the feed-down's quadratics, cut by :func:`leading_squares`, keep a few and about
-30 rows).
+exact at the reference point.  One evaluation is one product of about 180 x 81
+(the quadratics of the feed-down, the split and the damping, cut by
+:func:`leading_squares`) and one gathered sum of squares.
 
 It is valid near the reference: beyond the configured corrector changes it
 re-linearises (``relinearise: true``) or raises :class:`SurrogateRangeError`.
