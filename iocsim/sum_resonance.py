@@ -53,9 +53,3 @@ def split_mixing(coupling: float, cross: float, rest: float, eps_free: float) ->
     mixed = mode_mixing(coupling, eps_free)
     f_c, f_d = mixed / coupling, 1.0 + mixed / eps_free
     return mixed + 2.0 * math.sqrt(f_c * f_d) * cross + f_d * rest
-
-
-def unmix(emittance: float, eps_free: float) -> float:
-    """Inverse of :func:`mode_mixing`: the lowest-order value of a vertical emittance."""
-    z = 2.0 * emittance / eps_free
-    return 0.25 * eps_free * z * (2.0 + z) / (1.0 + z) ** 2  # 1 - (1 + z)^-2 without the cancellation

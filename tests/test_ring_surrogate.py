@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from iocsim.envelope import gauge_fixed_amatrix
-from iocsim.sum_resonance import StopbandError, mode_mixing, split_mixing, unmix
+from iocsim.sum_resonance import StopbandError, mode_mixing, split_mixing
 from iocsim.surrogate import SurrogateRangeError, leading_squares
 
 
@@ -170,7 +170,7 @@ def test_leading_squares_keeps_the_eigenvalues_above_the_cut():
 
 
 @pytest.mark.parametrize("p", [1e-13, 1e-11, 3e-10, 5e-9])
-def test_mode_mixing_series_and_inverse(p):
+def test_mode_mixing_series(p):
     eps0 = 9e-8
     mixed = mode_mixing(p, eps0)
     # sinh^2 theta with tanh 2 theta = u, u^2 = 4 p / eps0: p + 3 p^2 / eps0 + 10 p^3 / eps0^2 + ...
@@ -178,7 +178,6 @@ def test_mode_mixing_series_and_inverse(p):
     u2 = 4 * p / eps0
     theta = 0.5 * np.arctanh(np.sqrt(u2))
     assert mixed == pytest.approx(eps0 * np.sinh(theta) ** 2, rel=1e-9, abs=0)
-    assert unmix(mixed, eps0) == pytest.approx(p, rel=1e-9, abs=0)
 
 
 def test_mode_mixing_refuses_the_stopband():
