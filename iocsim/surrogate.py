@@ -21,9 +21,8 @@ ones as ``cosh theta``.  The residual is split accordingly, ``r = c + d``, with
 ``c`` the part through the mode's horizontal components (``ModeTerms.r_x``) at
 the reference and from the skew quadrupoles, and :func:`split_mixing` scales
 ``|c|^2``, ``c.d`` and ``|d|^2`` (the linear emittance is their sum).  The
-kickers' horizontal part stays in ``d``: their orbit's skew fields in the
-sextupoles couple locally, and measured on the full ring they move neither the
-eigen-tunes' sum nor ``|c|^2`` the way a sum-resonant coupling does.
+kickers' horizontal part stays in ``d``: measured on the full ring it does not
+grow faster than linearly, unlike the skews' (why is open, ``docs/ring.md``).
 
 The feed-down ``f``, added to ``|c|^2``, is the kicks' own nonlinearity: a
 vertical orbit change ``dy`` in a sextupole kicks horizontally by
@@ -209,8 +208,8 @@ class LinearSurrogate:
         """The linear emittance p, its mixed coupling part ``|c|^2`` and the cross term ``c.d`` (``r = c + d``).
 
         ``c`` is the part of the residual through the vertical mode's horizontal components at the
-        reference and from the skew quadrupoles.  The kickers' part of it (their orbit's skew fields in the
-        sextupoles) is local, not sum-resonant, and goes to ``d`` (``docs/ring.md``).
+        reference and from the skew quadrupoles.  The kickers' part of it goes to ``d``: measured, it does
+        not grow as ``sinh theta`` (``docs/ring.md``).
         """
         jr, g, jc = np.column_stack(diffs[0]), np.stack(diffs[1]), np.column_stack(diffs[3])  # g: (81, n, 2, 6)
         jc[:, : self._nk] = 0.0
