@@ -58,9 +58,8 @@ class QuadrupoleDamping:
         w = b[:, 2, 0] * b[:, 5, 1] - b[:, 2, 1] * b[:, 5, 0]
         s = b[:, 2, 0] * b[:, 3, 1] - b[:, 3, 0] * b[:, 2, 1]
         y = np.concatenate([orbits[self.elements, 2], orbits[self.elements + 1, 2]])
-        n = len(self.rows)
-        mean = lambda v: 0.5 * (v[:n] + v[n:])
-        return np.concatenate([mean(y), mean(w), mean(s)])
+        ends = np.stack([y, w, s]).reshape(3, 2, len(self.rows))  # (y, w, s) x (entrance, exit) x quadrupole
+        return ends.mean(axis=1).ravel()
 
     def second_order(self, terms0: np.ndarray, response: np.ndarray) -> np.ndarray:
         """Symmetric M with ``d(dx) - d(0) - grad.dx = dx.M.dx`` from :meth:`terms` and its response (3n x 81)."""
