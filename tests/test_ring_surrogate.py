@@ -42,6 +42,25 @@ def test_within_tolerance_of_the_full_model(ring_seed1, ring_surrogate, kick, sk
     assert errors[:, 0].max() < emit_tol and errors[:, 1].max() < size_tol
 
 
+def test_edge_draws_of_the_benchmark_on_seed_4_uncorrected():
+    """The 12 edge draws of ``bench/surrogate_edge.py`` on seed 4 uncorrected (one was 1.17% off when the
+    kickers' horizontal part was mixed too), emittance and beam size within 1%."""
+    from iocsim.ring import SimulatedRing
+
+    ring = SimulatedRing(4, "uncorrected")
+    s = ring.surrogate()
+    x0 = ring.correctors()
+    rng = np.random.default_rng([4, len("uncorrected"), 12])  # the benchmark's stream: 12 draws at 35 urad first
+    draws = [_random_change(rng, kick, skew) for kick, skew in [(35e-6, 3.5e-4)] * 12 + [(50e-6, 5e-4)] * 12]
+    errors = []
+    for dx in draws[12:]:
+        ring.set_correctors(x0 + dx)
+        s.set_correctors(x0 + dx)
+        errors.append([s.vertical_emittance() / ring.vertical_emittance() - 1, s.beam_size() / ring.beam_size() - 1])
+    errors = np.abs(errors)
+    assert errors[:, 0].max() < 0.01 and errors[:, 1].max() < 0.01, errors.max(axis=0)
+
+
 def test_linear_emittance_is_the_gauss_newton_form(ring_surrogate):
     j = ring_surrogate.jacobian
     assert j.shape == (81, 81)
