@@ -145,6 +145,10 @@ def equilibrium(ring: at.Lattice, rad: np.ndarray, orbits: np.ndarray, mats: np.
     energy, particle = ring.energy, ring.particle
     diff = np.stack([diffusion_matrix(ring[i], orbits[i], energy=energy, particle=particle) for i in rad])
     mring = mats[-1]
+    largest = float(np.abs(np.linalg.eigvals(mring)).max())
+    if largest >= 1.0:
+        raise at.AtError(f"no equilibrium: a mode is not damped (|lambda| = {largest:.7f}); the beam is lost "
+                         "with these settings")
     transfers = mring @ np.linalg.inv(mats[rad + 1])
     entrance_transfers = mring @ np.linalg.inv(mats[rad])
     bcum = np.einsum("nij,njk,nlk->il", transfers, diff, transfers)

@@ -342,7 +342,12 @@ class LinearSurrogate:
         coupling = self.coupling0 + 2.0 * coupling_g + coupling_sq
         cross = self.cross0 + 2.0 * cross_g + cross_sq
         decrement = self.decrement0 + decrement_g  # the linear part is in the residual's normalisation
-        damping = decrement / (decrement + damping_sq)
+        damped = decrement + damping_sq
+        if not damped > 0.0:
+            raise SurrogateRangeError(
+                f"the modelled vertical damping vanishes ({damped / self.decrement0:.3g} of the reference's): "
+                "no equilibrium, far outside the validated range")
+        damping = decrement / damped
         try:
             emittance = damping * split_mixing(coupling + feed_down, cross, linear - coupling - 2.0 * cross,
                                                self.uncoupled_emittance)
@@ -350,7 +355,7 @@ class LinearSurrogate:
             raise SurrogateRangeError(str(exc)) from exc
         size2 = self._beta_y * emittance + self._s_scale * size_sq
         self._x, self._dx, self._linear, self._feed_down = v, dx, linear, feed_down
-        self._coupling, self._cross, self._decrement = coupling, cross, decrement + damping_sq
+        self._coupling, self._cross, self._decrement = coupling, cross, damped
         self._damping, self._emittance = damping, emittance
         self._size = math.sqrt(max(size2, 0.0) + self._size_floor)
 

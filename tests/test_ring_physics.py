@@ -81,6 +81,21 @@ def test_bad_corrector_values_are_refused_and_change_nothing(ring_seed1, values,
     np.testing.assert_array_equal(ring_seed1.correctors(), before)
 
 
+def test_a_setting_without_damped_equilibrium_is_refused(ring_seed1):
+    """16x the surrogate's range on every corrector can anti-damp a mode: no emittance, as for a lost orbit."""
+    ring = ring_seed1
+    x0 = ring.correctors()
+    rng = np.random.default_rng(3)
+    changes = [np.r_[rng.uniform(-50e-6, 50e-6, 57), rng.uniform(-5e-4, 5e-4, 24)] for _ in range(3)]
+    try:
+        ring.set_correctors(x0 + 16 * changes[2])
+        with pytest.raises(at.AtError, match="no equilibrium: a mode is not damped"):
+            ring.vertical_emittance()
+    finally:
+        ring.set_correctors(x0)
+    assert ring.vertical_emittance() > 0
+
+
 def test_bad_state_seed_and_config_are_named():
     with pytest.raises(ValueError, match="unknown state 'bogus'"):
         SimulatedRing(1, "bogus")

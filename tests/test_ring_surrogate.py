@@ -216,6 +216,18 @@ def test_refuses_outside_the_validated_range_and_keeps_its_state(ring_surrogate)
     np.testing.assert_array_equal(s.correctors(), s.reference)
 
 
+def test_refuses_a_change_whose_modelled_vertical_damping_vanishes(ring_seed1):
+    """Far outside the range (16x, limits lifted) the damping term can reach zero: no equilibrium, refused."""
+    s = ring_seed1.surrogate(max_kick_change_rad=np.inf, max_skew_change_per_m=np.inf)
+    rng = np.random.default_rng(3)
+    changes = [_random_change(rng, 50e-6, 5e-4) for _ in range(8)]
+    before = s.vertical_emittance()
+    with pytest.raises(SurrogateRangeError, match="modelled vertical damping vanishes"):
+        s.set_correctors(s.reference + 16 * changes[7])
+    assert s.vertical_emittance() == before
+    np.testing.assert_array_equal(s.correctors(), s.reference)
+
+
 def test_relinearises_when_asked(ring_seed1):
     ring = ring_seed1
     x0 = ring.correctors()
