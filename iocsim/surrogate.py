@@ -149,7 +149,7 @@ class LinearSurrogate:
     :func:`split_mixing` (larger by about ``3 p / eps_0``, under 1e-3 near the
     reference) with the feed-down ``|share_rows @ dx|^2 (feed_down0 + O(dx))``
     added to the coupling part, times the quadrupoles' change of the vertical
-    damping, plus the quantum floor.  Building takes 4 x 81 full evaluations.
+    damping, plus the quantum floor.  Building takes 3 x 81 full evaluations.
     """
 
     def __init__(self, ring: SimulatedRing, **options: Any):
@@ -175,17 +175,21 @@ class LinearSurrogate:
         return (mode_terms(env), ring.bpm_readings(), ring.undulator_bpm_readings(), y_sext,
                 self._quads.terms(env, orbit))
 
-    def _responses(self, x_ref: np.ndarray) -> tuple[tuple[Any, ...], list[list[Any]]]:
-        """The probe at ``x_ref`` and the central differences over the 81 correctors of what it holds.
+    def _steps(self, n: int) -> np.ndarray:
+        return np.where(np.arange(n) < self._nk, self.options["kick_step_rad"], self.options["skew_step_per_m"])
 
-        The differences, in order: r, a, s, r_x, the decrement, the BPMs, the undulator BPMs, y at the
-        sextupoles, the quadrupoles' damping terms.
+    def _responses(self, x_ref: np.ndarray) -> tuple[tuple[Any, ...], list[list[Any]], list[list[Any]]]:
+        """The probe at ``x_ref``, the central differences over the 81 correctors of what it holds, and the
+        forward differences of r and a.
+
+        The central differences, in order: r, a, s, r_x, the decrement, the BPMs, the undulator BPMs, y at
+        the sextupoles, the quadrupoles' damping terms.
         """
         ring = self._ring
-        steps = np.where(np.arange(len(x_ref)) < self._nk, self.options["kick_step_rad"],
-                         self.options["skew_step_per_m"])
+        steps = self._steps(len(x_ref))
         ref = self._probe()
         diffs: list[list[Any]] = [[] for _ in range(9)]
+        forward: list[list[Any]] = [[], []]
         try:
             with ring._solver.parsed_once():
                 for j, h in enumerate(steps):
@@ -193,6 +197,8 @@ class LinearSurrogate:
                     x[j] += h
                     ring.set_correctors(x)
                     tp, *plus = self._probe()
+                    forward[0].append((tp.r - ref[0].r) / h)
+                    forward[1].append((tp.a - ref[0].a) / h)
                     x[j] -= 2 * h
                     ring.set_correctors(x)
                     tm, *minus = self._probe()
@@ -202,7 +208,25 @@ class LinearSurrogate:
                         out.append((a - b) / (2 * h))
         finally:
             ring.set_correctors(x_ref)
-        return ref, diffs
+        return ref, diffs, forward
+
+    def _forward_responses(self, x_ref: np.ndarray) -> tuple[Any, list[list[Any]]]:
+        """The mode terms at ``x_ref`` and the forward differences of r and a (one evaluation per corrector)."""
+        ring = self._ring
+        ref = mode_terms(ring.envelope())
+        forward: list[list[Any]] = [[], []]
+        try:
+            with ring._solver.parsed_once():
+                for j, h in enumerate(self._steps(len(x_ref))):
+                    x = x_ref.copy()
+                    x[j] += h
+                    ring.set_correctors(x)
+                    t = mode_terms(ring.envelope())
+                    forward[0].append((t.r - ref.r) / h)
+                    forward[1].append((t.a - ref.a) / h)
+        finally:
+            ring.set_correctors(x_ref)
+        return ref, forward
 
     def _emittance_parts(self, t0: Any, diffs: list[list[Any]]) -> tuple[Quadratic, Quadratic, Quadratic]:
         """The linear emittance p, its mixed coupling part ``|c|^2`` and the cross term ``c.d`` (``r = c + d``).
@@ -213,15 +237,20 @@ class LinearSurrogate:
         """
         jr, g, jc = np.column_stack(diffs[0]), np.stack(diffs[1]), np.column_stack(diffs[3])  # g: (81, n, 2, 6)
         jc[:, : self._nk] = 0.0
+        c0, d0, jd = t0.r_x, t0.r - t0.r_x, jr - jc
+        cross = jc.T @ jd
+        return (self._linear_emittance(t0, jr, g),
+                Quadratic(float(c0 @ c0), jc.T @ c0, jc.T @ jc),
+                Quadratic(float(c0 @ d0), 0.5 * (jc.T @ d0 + jd.T @ c0), 0.5 * (cross + cross.T)))
+
+    @staticmethod
+    def _linear_emittance(t0: Any, jr: np.ndarray, g: np.ndarray) -> Quadratic:
+        """The linear emittance p from the mode terms and the responses of r (2n x 81) and a (81 x n x 2 x 6)."""
         srest = t0.s_rest
         rest0 = float(np.einsum("nij,njk,nik->", t0.a, srest, t0.a))
         grad = jr.T @ t0.r + np.einsum("jnab,nbc,nac->j", g, srest, t0.a, optimize=True)
         hess = jr.T @ jr + np.einsum("jnab,nbc,knac->jk", g, srest, g, optimize=True)
-        c0, d0, jd = t0.r_x, t0.r - t0.r_x, jr - jc
-        cross = jc.T @ jd
-        return (Quadratic(float(t0.r @ t0.r) + rest0, grad, hess),
-                Quadratic(float(c0 @ c0), jc.T @ c0, jc.T @ jc),
-                Quadratic(float(c0 @ d0), 0.5 * (jc.T @ d0 + jd.T @ c0), 0.5 * (cross + cross.T)))
+        return Quadratic(float(t0.r @ t0.r) + rest0, grad, hess)
 
     @contextlib.contextmanager
     def _sextupole_kicks(self, kicks: np.ndarray) -> Iterator[None]:
@@ -239,11 +268,11 @@ class LinearSurrogate:
             ring._env = None
 
     def _linearise(self) -> None:
-        """Build the model at the ring's current correctors (2 x 2 x 81 full evaluations)."""
+        """Build the model at the ring's current correctors (3 x 81 full evaluations)."""
         ring = self._ring
         x_ref = ring.correctors()
         env0 = ring.envelope()
-        (t0, b0, u0, _, q0), diffs = self._responses(x_ref)
+        (t0, b0, u0, _, q0), diffs, forward = self._responses(x_ref)
         eps_a, emit0 = float(env0.mode_emittances[0]), float(env0.mode_emittances[1])
         self.uncoupled_emittance = eps_a - emit0
         p, coupling, cross = self._emittance_parts(t0, diffs)
@@ -257,9 +286,12 @@ class LinearSurrogate:
         orbit_sext = np.column_stack(diffs[7][: self._nk])  # (n_sext, n_kickers) vertical response
         mean_square = self.options["feed_down_kick_rad"] ** 2
         reference_kicks = self._b2l * (orbit_sext**2 @ np.full(self._nk, mean_square))
+        # Its responses are the central ones plus the change of the forward ones, whose O(step) errors cancel.
         with self._sextupole_kicks(reference_kicks):
-            t1, diffs1 = self._responses(x_ref)
-            fed = SumOfSquares(self._emittance_parts(t1[0], diffs1)[0].scaled(scale))
+            t1, forward1 = self._forward_responses(x_ref)
+        jr1, g1 = (np.column_stack(diffs[0]) + np.column_stack(forward1[0]) - np.column_stack(forward[0]),
+                   np.stack(diffs[1]) + np.stack(forward1[1]) - np.stack(forward[1]))
+        fed = SumOfSquares(self._linear_emittance(t1, jr1, g1).scaled(scale))
         self._beta_y = float(gauge_fixed_amatrix(env0.m66)[0][2, 2] ** 2)
         size2 = float(env0.r66[2, 2])
         other = size2 - self._beta_y * emit0
