@@ -110,6 +110,7 @@ class Quadratic:
     h: np.ndarray
 
     def scaled(self, factor: float) -> Quadratic:
+        """The same form times ``factor``."""
         return Quadratic(factor * self.e0, factor * self.g, factor * self.h)
 
 
@@ -176,6 +177,7 @@ class LinearSurrogate:
                 self._quads.terms(env, orbit))
 
     def _steps(self, n: int) -> np.ndarray:
+        """The finite-difference step of each of the ``n`` correctors (kicks [rad] first, then skews [1/m])."""
         return np.where(np.arange(n) < self._nk, self.options["kick_step_rad"], self.options["skew_step_per_m"])
 
     def _responses(self, x_ref: np.ndarray) -> tuple[tuple[Any, ...], list[list[Any]], list[list[Any]]]:
