@@ -230,14 +230,16 @@ class LinearSurrogate:
             ring.set_correctors(x_ref)
         return ref, forward
 
-    def _emittance_parts(self, t0: Any, diffs: list[list[Any]]) -> tuple[Quadratic, Quadratic, Quadratic]:
+    def _emittance_parts(self, t0: Any, jr: np.ndarray, g: np.ndarray,
+                         jc: np.ndarray) -> tuple[Quadratic, Quadratic, Quadratic]:
         """The linear emittance p, its mixed coupling part ``|c|^2`` and the cross term ``c.d`` (``r = c + d``).
 
         ``c`` is the part of the residual through the vertical mode's horizontal components at the
         reference and from the skew quadrupoles.  The kickers' part of it goes to ``d``: measured, it does
-        not grow as ``sinh theta`` (``docs/ring.md``).
+        not grow as ``sinh theta`` (``docs/ring.md``).  ``jr``, ``g`` and ``jc`` are the responses of r, a
+        and r_x.
         """
-        jr, g, jc = np.column_stack(diffs[0]), np.stack(diffs[1]), np.column_stack(diffs[3])  # g: (81, n, 2, 6)
+        jc = jc.copy()
         jc[:, : self._nk] = 0.0
         c0, d0, jd = t0.r_x, t0.r - t0.r_x, jr - jc
         cross = jc.T @ jd
@@ -277,7 +279,8 @@ class LinearSurrogate:
         (t0, b0, u0, _, q0), diffs, forward = self._responses(x_ref)
         eps_a, emit0 = float(env0.mode_emittances[0]), float(env0.mode_emittances[1])
         self.uncoupled_emittance = eps_a - emit0
-        p, coupling, cross = self._emittance_parts(t0, diffs)
+        jr, g = np.column_stack(diffs[0]), np.stack(diffs[1])  # (2n, 81), (81, n, 2, 6)
+        p, coupling, cross = self._emittance_parts(t0, jr, g, np.column_stack(diffs[3]))
         scale = reference_scale(p, coupling, cross, emit0, self.uncoupled_emittance)
         e = SumOfSquares(p.scaled(scale))
         self.jacobian, self.residual0, self.linear_offset = e.r, e.c, e.rest
@@ -291,8 +294,8 @@ class LinearSurrogate:
         # Its responses are the central ones plus the change of the forward ones, whose O(step) errors cancel.
         with self._sextupole_kicks(reference_kicks):
             t1, forward1 = self._forward_responses(x_ref)
-        jr1, g1 = (np.column_stack(diffs[0]) + np.column_stack(forward1[0]) - np.column_stack(forward[0]),
-                   np.stack(diffs[1]) + np.stack(forward1[1]) - np.stack(forward[1]))
+        jr1 = jr + np.column_stack(forward1[0]) - np.column_stack(forward[0])
+        g1 = g + np.stack(forward1[1]) - np.stack(forward[1])
         fed = SumOfSquares(self._linear_emittance(t1, jr1, g1).scaled(scale))
         self._beta_y = float(gauge_fixed_amatrix(env0.m66)[0][2, 2] ** 2)
         size2 = float(env0.r66[2, 2])
