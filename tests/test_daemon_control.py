@@ -117,6 +117,37 @@ def test_waveforms_come_back_with_their_real_length(control):
     assert control.get("HIST:N.NORD") == 4096
 
 
+def test_a_published_value_is_posted_to_monitors_only_when_it_changes(control):
+    import time
+
+    control.publish(**{"HIST:SIGY": [8.0]})  # an empty waveform gives a subscriber no first update
+    client = control.new_client()
+    seen: dict[str, list] = {}
+    callbacks = []  # caproto's client holds callbacks by weak reference
+    for suffix in ("STAGE", "HIST:SIGY", "BEST", "MSG"):
+        seen[suffix] = []
+        callbacks.append(lambda sub, response, key=suffix: seen[key].append(response.data))
+        client.get_pvs(control.prefix + suffix, timeout=5)[0].subscribe().add_callback(callbacks[-1])
+
+    def settled(counts: dict[str, int]) -> None:
+        deadline = time.monotonic() + 10
+        while any(len(seen[key]) < n for key, n in counts.items()) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(0.3)  # and nothing more comes
+        assert {key: len(seen[key]) for key in counts} == counts
+
+    settled({"STAGE": 1, "HIST:SIGY": 1, "BEST": 1, "MSG": 1})  # each subscription's first value
+    for best in (7.5, 7.5, 7.2):
+        control.publish(STAGE="RCDS", BEST=best, **{"HIST:SIGY": [8.0, best]}, MSG="RESUME refused")
+    # STAGE: "" -> RCDS once; BEST and the history: two changes; MSG: every message, even repeated
+    settled({"STAGE": 2, "HIST:SIGY": 3, "BEST": 3, "MSG": 4})
+    assert [list(v) for v in seen["HIST:SIGY"][1:]] == [[8.0, 7.5], [8.0, 7.2]]
+    assert float(seen["BEST"][-1][0]) == 7.2
+    control.publish(BEST=float("nan"))
+    control.publish(BEST=float("nan"))
+    settled({"BEST": 4})
+
+
 @pytest.fixture
 def guarded_control(control_port):
     from tests.fixtures.control import ControlHarness

@@ -5,7 +5,9 @@ value, a parameter change while a run is active, or a command the state
 machine refuses is rejected (the client sees a put failure) and the reason
 goes to ``TUNER:MSG``.  Accepted commands are queued for the worker thread
 with a snapshot of the run parameters; the worker publishes progress back
-through :meth:`ControlServer.publish`, which is thread-safe.
+through :meth:`ControlServer.publish`, which is thread-safe; a published value that the PV
+holds already is not posted again (with many monitoring clients each post is one update per client),
+except ``MSG``, where a repeated message is news.
 """
 
 from __future__ import annotations
@@ -72,6 +74,16 @@ def run_params(vbsm_units: str, bpm_units: str, n_bpms: int) -> tuple[Param, ...
         Param("MEAS:SETTLE", "settle_time", float, 0.0, 60.0, "s"),
         Param("ORBIT:TARGET", "orbit_target", float, -100.0, 100.0, bpm_units, n_bpms),
     )
+
+
+def _unchanged(held: Any, value: Any) -> bool:
+    """Whether a published ``value`` is what the PV holds already (NaN equals NaN; text, numbers, arrays)."""
+    if isinstance(value, str) or isinstance(held, str):
+        return held == value
+    try:
+        return bool(np.array_equal(np.asarray(held, dtype=float), np.asarray(value, dtype=float), equal_nan=True))
+    except (TypeError, ValueError):
+        return False
 
 
 class Access:
@@ -352,9 +364,12 @@ class ControlServer:
             value = value.item()
         if key == "MSG":
             value = str(value)[: TEXT_LENGTH - 1]
+        elif _unchanged(self.pv(key).value, value):  # a monitor update for every client would say nothing new
+            return
         await self.pv(key).write(value, verify_value=False)
         if isinstance(value, list) and self.prefix + key + ".NORD" in self.pvdb:
-            await self.pv(key + ".NORD").write(len(value), verify_value=False)
+            if self.pv(key + ".NORD").value != len(value):
+                await self.pv(key + ".NORD").write(len(value), verify_value=False)
 
     async def _say(self, text: str) -> None:
         await self.pv("MSG").write(text[: TEXT_LENGTH - 1], verify_value=False)

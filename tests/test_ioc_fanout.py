@@ -1,0 +1,102 @@
+"""The caproto server's monitor fan-out: one payload per update and data type, every subscriber served.
+
+A :class:`~iocsim.servers.caproto.context.SimContext` runs in this process on a loopback port; caproto's
+threading client subscribes to one channel several times, with two data types and a deadband filter,
+and every subscriber must receive every update with the right value, metadata and subscription.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+
+import pytest
+from caproto import ChannelDouble, ChannelType
+from caproto._circuit import ServerChannel
+from caproto.threading.client import Context as ClientContext
+
+from iocsim.servers.caproto.context import SimContext, bind_tcp
+from tests.fixtures.ca_ports import take_port
+
+SUBSCRIBERS = 6
+PV = "FANOUT:VALUE"
+
+
+@pytest.fixture()
+def served():
+    """(channel, loop) of a SimContext serving one double PV; stopped afterwards."""
+    channel = ChannelDouble(value=0.0, units="mA", precision=3)
+    sockets = bind_tcp(["127.0.0.1"], take_port())
+    loop = asyncio.new_event_loop()
+
+    async def serve() -> None:
+        await SimContext({PV: channel}, sockets).run()
+
+    task = loop.create_task(serve())
+    thread = threading.Thread(target=loop.run_until_complete, args=(task,), daemon=True)
+    thread.start()
+    yield channel, loop
+    loop.call_soon_threadsafe(task.cancel)
+    thread.join(10)
+
+
+def _wait(condition, timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "monitor updates did not arrive in time"
+        time.sleep(0.01)
+
+
+def test_every_subscriber_gets_every_update_from_one_payload_per_data_type(served, monkeypatch):
+    channel, loop = served
+    built: list[int] = []  # responses built by caproto (the rest share their payload)
+    original = ServerChannel.subscribe
+
+    def counting(self, *args, **kwargs):
+        built.append(kwargs.get("subscriptionid"))
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(ServerChannel, "subscribe", counting)
+    clients = [ClientContext() for _ in range(SUBSCRIBERS)]  # one circuit each, as separate clients
+    got: dict[str, list] = {}
+    callbacks = []  # caproto's client holds callbacks by weak reference
+
+    def listen(pv, key: str, data_type: ChannelType) -> None:
+        got[key] = []
+        callbacks.append(lambda sub, response: got[key].append(response))
+        pv.subscribe(data_type=data_type).add_callback(callbacks[-1])
+
+    try:
+        for i, client in enumerate(clients):
+            listen(client.get_pvs(PV, timeout=5.0)[0], f"time{i}", ChannelType.TIME_DOUBLE)
+        first = clients[0]
+        listen(first.get_pvs(PV, timeout=5.0)[0], "ctrl", ChannelType.CTRL_DOUBLE)
+        listen(first.get_pvs(PV, timeout=5.0)[0], "native", ChannelType.DOUBLE)
+        listen(first.get_pvs(PV + '.{"dbnd":{"abs":1.5}}', timeout=5.0)[0], "deadband", ChannelType.TIME_DOUBLE)
+        _wait(lambda: all(len(r) == 1 for r in got.values()))  # each subscription's first value
+        built.clear()
+
+        written = [1.0, 2.0, 3.0, 3.2, 6.0]
+        for value in written:
+            asyncio.run_coroutine_threadsafe(channel.write(value), loop).result(5)
+        expected = {key: [0.0, *written] for key in got}
+        expected["deadband"] = [0.0, 2.0, 6.0]  # changes beyond 1.5 from the last value sent
+        _wait(lambda: all(len(got[key]) == len(expected[key]) for key in got))
+        time.sleep(0.2)  # and nothing more comes
+
+        for key, responses in got.items():
+            assert [float(r.data[0]) for r in responses] == expected[key], key
+            assert len({r.subscriptionid for r in responses}) == 1, key
+        for i in range(SUBSCRIBERS):
+            last = got[f"time{i}"][-1]
+            assert last.data_type is ChannelType.TIME_DOUBLE
+            assert last.metadata.timestamp == pytest.approx(channel.timestamp, abs=1e-6)
+        ctrl = got["ctrl"][-1].metadata
+        assert (ctrl.units, ctrl.precision) == (b"mA", 3)
+        # caproto built one response per update and data type (TIME, CTRL, plain DOUBLE), plus one for
+        # the filtered subscription, which takes caproto's own path; the other subscribers shared them
+        assert len(built) == 4 * len(written), built
+    finally:
+        for client in clients:
+            client.disconnect()
