@@ -266,8 +266,8 @@ def main(argv: list[str] | None = None) -> int:
     ports = {server: free_port() for server in args.servers}
     os.environ.update({"EPICS_CA_ADDR_LIST": " ".join(f"127.0.0.1:{p}" for p in ports.values()),
                        "EPICS_CA_AUTO_ADDR_LIST": "NO"})
-    repeater = subprocess.Popen([str(epics_base_bin("caRepeater"))], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                start_new_session=True)
+    repeater = subprocess.Popen([str(epics_base_bin("caRepeater"))], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         servers = {server: measure(server, port, args) for server, port in ports.items()}
     finally:

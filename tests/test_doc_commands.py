@@ -10,7 +10,7 @@ Rules for whoever writes the docs:
 2. In a ``sh`` block each line is a command (a trailing backslash continues it; blank and ``#`` lines are
    skipped). A block runs as one bash script (``set -e -o pipefail``, so later lines may use what earlier
    ones wrote or exported; background jobs are killed at the end), from a fresh scratch directory that
-   looks like a checkout after ``make venv``: ``.venv``, ``tuner``, ``iocsim``, ``ringconfig``, ``tests`` and the top-level
+   looks like a checkout after ``make venv``: ``.venv``, the packages, ``tests`` and the top-level
    files linked, ``docs`` and ``bench`` copied (commands may write there), ``.venv/bin`` first on PATH,
    the environment of ``make test`` (loopback Channel Access, one BLAS thread), ``TUNER_DATA_DIR`` in the
    scratch directory. A block must end with status 0 within ``BLOCK_TIMEOUT_S``.
@@ -169,7 +169,7 @@ def _scratch(tmp_path: Path) -> Path:
     for entry in ROOT.iterdir():
         if entry.name in ("docs", "bench"):
             shutil.copytree(entry, tmp_path / entry.name, ignore=shutil.ignore_patterns("__pycache__", "results"))
-        elif entry.name in (".venv", "tuner", "iocsim", "ringconfig", "tests", "config") or entry.is_file():
+        elif entry.name in (".venv", "tuner", "iocsim", "ringconfig", "caserver", "tests", "config") or entry.is_file():
             (tmp_path / entry.name).symlink_to(entry)
     return tmp_path
 

@@ -1,4 +1,4 @@
-"""The caproto server's monitor fan-out: one payload per update and data type, every subscriber served.
+"""The caproto servers' monitor fan-out: one payload per update and data type, every subscriber served.
 
 A :class:`~iocsim.servers.caproto.context.SimContext` runs in this process on a loopback port; caproto's
 threading client subscribes to one channel several times, with two data types and a deadband filter,
@@ -100,3 +100,24 @@ def test_every_subscriber_gets_every_update_from_one_payload_per_data_type(serve
     finally:
         for client in clients:
             client.disconnect()
+
+
+def test_caproto_high_load_warnings_are_summarised(monkeypatch):
+    import logging
+
+    from caserver import context
+
+    summary = context.HighLoadSummary()
+    now = [100.0]
+    monkeypatch.setattr(context.time, "monotonic", lambda: now[0])
+
+    def record(msg: str) -> logging.LogRecord:
+        return logging.LogRecord("caproto.circ", logging.WARNING, __file__, 1, msg, (), None)
+
+    batch = "High load. Batched %d commands (%dB) with %.4fs latency."
+    assert summary.filter(record(batch))
+    assert [summary.filter(record(batch)) for _ in range(5)] == [False] * 5
+    assert summary.filter(record("Client at %s:%d has turned events off."))  # other messages pass
+    now[0] += context.HIGH_LOAD_LOG_PERIOD
+    shown = record(batch)
+    assert summary.filter(shown) and shown.msg.endswith("(5 more such warnings not shown)")

@@ -34,7 +34,7 @@ def installed(tmp_path_factory) -> Path:
     src.mkdir()
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(ROOT / name, src / name)
-    for package in ("tuner", "iocsim", "ringconfig"):
+    for package in ("tuner", "iocsim", "ringconfig", "caserver"):
         shutil.copytree(ROOT / package, src / package, ignore=shutil.ignore_patterns("__pycache__"))
     # the environment lives inside a git repository, as a venv in a checkout does
     _run("git", "init", "-q", tmp, cwd=tmp)

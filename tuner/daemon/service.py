@@ -12,8 +12,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-from caproto.asyncio.server import start_server
 
+from caserver.context import FanOutContext
 from tuner.config import load_config
 from tuner.daemon.control import ControlServer, knob_file_checker
 from tuner.daemon.core import State
@@ -107,7 +107,7 @@ async def _serve(settings: Mapping[str, Any], config: Mapping[str, Any]) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, on_signal, sig)
     updates = loop.create_task(control.run_updates())
-    server = loop.create_task(start_server(control.pvdb))
+    server = loop.create_task(FanOutContext(control.pvdb).run())
     log.info("serving %d control PVs with prefix %s; run archives in %s", len(control.pvdb), control.prefix,
              directory)
     worker.start()

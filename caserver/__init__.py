@@ -1,0 +1,1 @@
+"""caproto server parts shared by this project's servers (iocsim's machine, the daemon's ``TUNER:`` PVs)."""
