@@ -13,9 +13,10 @@ defaults) and the paper's averaging rule for every measurement:
 * ``chain_scan_rcds_knobs8`` - the chain SCAN,RCDS over the first 8 knobs.
 
 BO's computation per proposal is timed around every ``ask()`` (model fit and
-acquisition); its runs go on past the target to ``--bo-observations`` told
-points, so ``ask_s_median`` and ``ask_s_max`` cover models of 1 to that many
-observations.  A setting where the model has no damped equilibrium (the beam
+acquisition) of a second run of the same BO on the same ring, with its
+convergence test off (``length_min`` 1e-9) so that it goes on to
+``--bo-observations`` told points: ``ask_s_median`` and ``ask_s_max`` cover
+models of 1 to that many observations (a counted run may end converged sooner).  A setting where the model has no damped equilibrium (the beam
 would be lost) is told as ``inf``.
 
 Genes are bounded to +-``range_k15`` x k15 per gene (k15 of a magnet from the
@@ -129,32 +130,24 @@ def smallest_size(model: Any, knobs: KnobSet, half_widths: np.ndarray) -> tuple[
     return value * 1e-6, amplitudes
 
 
-def run_method(opt: Any, machine: Machine, threshold: float, budget: int, go_on: int = 0,
+def run_method(opt: Any, machine: Machine, threshold: float, budget: int,
                ask_times: list[float] | None = None) -> int | None:
-    """Drive ``opt`` until a setting reaches ``threshold``; its setting count, or None.
+    """Drive ``opt`` until a setting reaches ``threshold`` or ``budget`` settings; the setting count, or None.
 
-    With ``go_on`` the run continues past the target until that many settings
-    (for timing ``ask``, whose durations are appended to ``ask_times``).
+    The duration of every ``ask()`` is appended to ``ask_times`` if given.
     """
     machine.settings = 0
-    reached = None
     try:
-        while not opt.done and machine.settings < max(budget, go_on):
-            if reached is not None and machine.settings >= go_on:
-                break
+        while not opt.done and machine.settings < budget:
             t = time.perf_counter()
             genes = opt.ask()[0]
             if ask_times is not None:
                 ask_times.append(time.perf_counter() - t)
             size = machine.true_size(genes)
-            if size <= threshold and reached is None:
-                reached = machine.settings
-                if not go_on:
-                    break
-            if reached is None and machine.settings >= budget:
-                break
+            if size <= threshold:
+                return machine.settings
             opt.tell([[machine.measure(size)]])
-        return reached
+        return None
     finally:
         machine.restore()
 
@@ -198,17 +191,19 @@ def trial(seed: int, args: argparse.Namespace, cfg: dict[str, Any]) -> dict[str,
         elif name.startswith("scan"):
             opt = KnobScan(problem, x0, ks.step_sizes, noise=noise, **cfg["scan"])
         elif name.startswith("bo"):
-            opt = BO(problem, x0, noise=noise, rng=rng, **dict(cfg["bo"], max_eval=max(args.budget, args.bo_observations)))
+            opt = BO(problem, x0, noise=noise, rng=rng, **dict(cfg["bo"], max_eval=args.budget))
         else:
             stages = stage_factory(cfg, noise, steps=ks.step_sizes, max_eval=args.budget)
             opt = Chain(problem, x0, "SCAN,RCDS", stages)
         t = time.perf_counter()
-        ask_times: list[float] = []
-        go_on = args.bo_observations if name in BO_METHODS else 0
-        out[name] = run_method(opt, Machine(model, ks, vbsm, rng, cfg["measurement"]), threshold, args.budget,
-                               go_on, ask_times)
+        out[name] = run_method(opt, Machine(model, ks, vbsm, rng, cfg["measurement"]), threshold, args.budget)
         out[name + "_s"] = round(time.perf_counter() - t, 2)
-        if name in BO_METHODS:
+        if name in BO_METHODS:  # the timing run: as many observations as asked, never ended converged
+            ask_times: list[float] = []
+            timed = BO(problem, x0, noise=noise, rng=rng,
+                       **dict(cfg["bo"], max_eval=args.bo_observations + 1, length_min=1e-9))
+            run_method(timed, Machine(model, ks, vbsm, rng, cfg["measurement"]), -np.inf, args.bo_observations + 1,
+                       ask_times)
             out[name + "_ask_s"] = ask_times
         if isinstance(opt, Chain):
             out[name + "_boundaries"] = opt.boundaries
@@ -239,7 +234,7 @@ def main() -> None:
     parser.add_argument("--range-k15", type=float, default=2.0, help="gene bounds in units of k15")
     parser.add_argument("--noise-repeats", type=int, default=10)
     parser.add_argument("--bo-observations", type=int, default=100,
-                        help="BO runs go on to this many settings to time ask() (the count is still at the target)")
+                        help="observations of BO's timing run (the last ask() is timed on a model of this many)")
     parser.add_argument("--workers", type=int, default=2, help="processes (results do not depend on it)")
     args = parser.parse_args()
     cfg = algorithm_settings(load_config(None)["algorithms"])
