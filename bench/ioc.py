@@ -46,7 +46,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from faults.stack import epics_base_bin  # bench/faults (scripts run from bench/)
-from report import RESULTS, emit  # bench/report.py
+from report import RESULTS, children, cpu_seconds, emit  # bench/report.py
 
 from tests.fixtures.ca_ports import free_port
 from tests.fixtures.ioc import RunningIOC, spare_config, start_ioc, stop_ioc_process
@@ -84,26 +84,6 @@ class Readings:
             target = self.count + n
             if not self.cond.wait_for(lambda: self.count >= target, timeout):
                 raise RuntimeError(f"no {n} fresh VBSM readings within {timeout} s")
-
-
-def _cpu_seconds(pids: list[int]) -> float:
-    """CPU time used so far by the processes ``pids``, all their threads, from the scheduler's own
-    account (``/proc/PID/task/TID/schedstat``, in ns; tick sampling misses short wake-ups)."""
-    total = 0
-    for pid in pids:
-        with contextlib.suppress(OSError):
-            for task in os.listdir(f"/proc/{pid}/task"):
-                with contextlib.suppress(OSError), open(f"/proc/{pid}/task/{task}/schedstat") as stat:
-                    total += int(stat.read().split()[0])
-    return total / 1e9
-
-
-def _children(pid: int) -> list[int]:
-    """The processes ``pid`` started (the IOC's model worker)."""
-    with contextlib.suppress(OSError):
-        with open(f"/proc/{pid}/task/{pid}/children") as children:
-            return [int(child) for child in children.read().split()]
-    return []
 
 
 def _connected(pvs: list, timeout: float = 10.0) -> list:
@@ -187,16 +167,16 @@ def measure(server: str, port: int, args: argparse.Namespace) -> dict:
             """Evaluations per second, and CPU seconds per evaluation of each process of the machine:
             the IOC (its event loop and CA server threads), its model worker, the ``monitors``, and
             this process (the daemon-like client)."""
-            parts = {"ioc": [ioc.process.pid], "model": _children(ioc.process.pid), "monitors": monitors,
+            parts = {"ioc": [ioc.process.pid], "model": children(ioc.process.pid), "monitors": monitors,
                      "client": [os.getpid()]}
             count, t_start = 0, time.perf_counter()
-            before = {part: _cpu_seconds(pids) for part, pids in parts.items()}
+            before = {part: cpu_seconds(pids) for part, pids in parts.items()}
             while time.perf_counter() - t_start < args.load_seconds:
                 write_confirm()
                 readings.wait_newer(args.readings)
                 count += 1
             rate = count / (time.perf_counter() - t_start)
-            return rate, {part: round((_cpu_seconds(pids) - before[part]) / count, 4) for part, pids in parts.items()}
+            return rate, {part: round((cpu_seconds(pids) - before[part]) / count, 4) for part, pids in parts.items()}
 
         idle, cpu_idle = evaluation_rate([])
         clients = _camonitors([sp for sp, _ in ioc.magnet_pvs] + [ioc.settings.pv["vbsm"]], args.monitors)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
@@ -25,3 +26,23 @@ def emit(result: dict[str, Any], name: str, out: Path | None = None) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text + "\n")
     return path
+
+
+def cpu_seconds(pids: list[int]) -> float:
+    """CPU time used so far by the processes ``pids``, all their threads, from the scheduler's own
+    account (``/proc/PID/task/TID/schedstat``, in ns; tick sampling misses short wake-ups)."""
+    total = 0
+    for pid in pids:
+        with contextlib.suppress(OSError):
+            for task in os.listdir(f"/proc/{pid}/task"):
+                with contextlib.suppress(OSError), open(f"/proc/{pid}/task/{task}/schedstat") as stat:
+                    total += int(stat.read().split()[0])
+    return total / 1e9
+
+
+def children(pid: int) -> list[int]:
+    """The processes ``pid`` started (the IOC's model worker)."""
+    with contextlib.suppress(OSError):
+        with open(f"/proc/{pid}/task/{pid}/children") as children:
+            return [int(child) for child in children.read().split()]
+    return []

@@ -19,6 +19,7 @@ import numpy as np
 from faults.campaign import ENDED, FINISH, SETTLE, HarnessError, reset_machine, start_run
 from faults.operator import Operator
 from faults.stack import SETPOINTS, Proc, Stack, epics_base_bin
+from report import children, cpu_seconds
 from tuner.daemon.journal import load_run
 
 #: RCDS budget of the load and soak runs (longer than a fault run, so the rate is well measured).
@@ -53,7 +54,9 @@ def eval_rate(archive: Path) -> float:
 
 
 def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int) -> dict[str, Any]:
-    """Rate of an RCDS run without load, with ``clients`` camonitor processes, and without again."""
+    """Rate of an RCDS run without load, with ``clients`` camonitor processes, and without again; and
+    the CPU seconds per evaluation of the loaded run spent by the daemon, the IOC (event loop and CA
+    server), its model worker and the monitors (which share the machine's cores with the servers)."""
     pvs = [*tuner_pvs(stack), *SETPOINTS, "CESR:VBSM:SIGY"]
     camonitor = str(epics_base_bin("camonitor"))
     env = dict(os.environ, **stack.ports.client_env())
@@ -69,7 +72,11 @@ def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int) -> 
             time.sleep(0.5)
         reset_machine(stack, op, initial)
         sizes = [m.log.stat().st_size for m in monitors]
+        parts = {"daemon": [stack.daemon.pid], "ioc": [stack.ioc.pid], "model": children(stack.ioc.pid),
+                 "monitors": [m.pid for m in monitors]}
+        before = {part: cpu_seconds(pids) for part, pids in parts.items()}
         rates["loaded"] = eval_rate(one_run(op))
+        cpu = {part: round((cpu_seconds(pids) - before[part]) / LOAD_EVALS, 4) for part, pids in parts.items()}
         grown = sum(m.log.stat().st_size > s for m, s in zip(monitors, sizes, strict=True))
         alive = sum(m.alive() for m in monitors)
     finally:
@@ -80,7 +87,8 @@ def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int) -> 
     idle = (rates["idle_before"] + rates["idle_after"]) / 2
     return {"clients": clients, "pvs_per_client": len(pvs), "rate_drop": round(1.0 - rates["loaded"] / idle, 3),
             "rates_per_s": {k: round(v, 3) for k, v in rates.items()}, "clients_alive": alive,
-            "clients_receiving_during_run": grown, "evaluations": LOAD_EVALS}
+            "clients_receiving_during_run": grown, "evaluations": LOAD_EVALS,
+            "cpu_s_per_evaluation_loaded": cpu}
 
 
 def soak(stack: Stack, op: Operator, initial: np.ndarray, minutes: float) -> dict[str, Any]:
