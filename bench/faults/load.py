@@ -1,7 +1,8 @@
 """Load (monitoring clients during a run), soak (back-to-back runs) and access (writes from strangers).
 
 The evaluation rate of a run is taken from its archive: evaluations per second between the first
-and the last ``eval`` record, so the start-up measurement and the final setting do not count.
+and the last ``eval`` record, so the start-up measurement and the final setting do not count, nor
+the time of a pause the harness did not cause (resumed as an operator would, and listed).
 """
 
 from __future__ import annotations
@@ -35,22 +36,43 @@ def tuner_pvs(stack: Stack) -> list[str]:
     return list(server.pvdb)
 
 
-def one_run(op: Operator, algorithm: str = "RCDS", max_evals: int = LOAD_EVALS) -> Path:
-    """START a run, wait for DONE, RESTORE; the archive of the run."""
+#: Pauses the harness did not cause (a loaded machine delaying a reading past its timeout) that a
+#: load or soak run may take, each resumed as an operator would, before it counts as failed.
+SPURIOUS_PAUSES = 3
+
+
+class Run:
+    """One finished run: its archive, and the pauses it took (their messages and seconds paused)."""
+
+    def __init__(self, archive: Path) -> None:
+        self.archive = archive
+        self.pauses: list[str] = []
+        self.paused_s = 0.0
+
+    @property
+    def rate(self) -> float:
+        """Evaluations per second between the first and the last one, time spent paused left out."""
+        times = [e["time"] for e in load_run(self.archive).evaluations]
+        return (len(times) - 1) / (times[-1] - times[0] - self.paused_s)
+
+
+def one_run(op: Operator, algorithm: str = "RCDS", max_evals: int = LOAD_EVALS) -> Run:
+    """START a run, wait for DONE (resuming up to :data:`SPURIOUS_PAUSES` pauses), RESTORE."""
     if not (op.put(op.prefix + "ALGO", algorithm) and op.put(op.prefix + "RCDS:MAXEVAL", max_evals)):
         raise HarnessError(f"could not set up a {algorithm} run: {op.msg()}")
     start_run(op)
-    archive = Path(op.tuner("ARCHIVE", as_string=True))
-    state = op.wait_state(ENDED + ("PAUSED",), 4 * FINISH)
+    run = Run(Path(op.tuner("ARCHIVE", as_string=True)))
+    while ((state := op.wait_state(ENDED + ("PAUSED",), 4 * FINISH)) == "PAUSED"
+           and len(run.pauses) < SPURIOUS_PAUSES):
+        run.pauses.append(op.msg())
+        paused = time.monotonic()
+        if not op.command("RESUME") or op.wait_state(("RUNNING",) + ENDED, FINISH) is None:
+            break
+        run.paused_s += time.monotonic() - paused
     if state != "DONE":
         raise HarnessError(f"the run ended {state}, not DONE: {op.msg()}")
     op.command("RESTORE")
-    return archive
-
-
-def eval_rate(archive: Path) -> float:
-    times = [e["time"] for e in load_run(archive).evaluations]
-    return (len(times) - 1) / (times[-1] - times[0])
+    return run
 
 
 def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int) -> dict[str, Any]:
@@ -61,8 +83,15 @@ def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int) -> 
     camonitor = str(epics_base_bin("camonitor"))
     env = dict(os.environ, **stack.ports.client_env())
     rates: dict[str, float] = {}
+    pauses: list[str] = []
+
+    def measured(key: str) -> None:
+        run = one_run(op)
+        rates[key] = run.rate
+        pauses.extend(f"{key}: {text}" for text in run.pauses)
+
     reset_machine(stack, op, initial)
-    rates["idle_before"] = eval_rate(one_run(op))
+    measured("idle_before")
     logs = stack.work / "monitors"
     logs.mkdir(exist_ok=True)
     monitors = [Proc([camonitor, "-w", "5", *pvs], env, logs / f"{i}.log") for i in range(clients)]
@@ -75,7 +104,7 @@ def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int) -> 
         parts = {"daemon": [stack.daemon.pid], "ioc": [stack.ioc.pid], "model": children(stack.ioc.pid),
                  "monitors": [m.pid for m in monitors]}
         before = {part: cpu_seconds(pids) for part, pids in parts.items()}
-        rates["loaded"] = eval_rate(one_run(op))
+        measured("loaded")
         cpu = {part: round((cpu_seconds(pids) - before[part]) / LOAD_EVALS, 4) for part, pids in parts.items()}
         grown = sum(m.log.stat().st_size > s for m, s in zip(monitors, sizes, strict=True))
         alive = sum(m.alive() for m in monitors)
@@ -83,12 +112,12 @@ def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int) -> 
         for monitor in monitors:
             monitor.stop()
     reset_machine(stack, op, initial)
-    rates["idle_after"] = eval_rate(one_run(op))
+    measured("idle_after")
     idle = (rates["idle_before"] + rates["idle_after"]) / 2
     return {"clients": clients, "pvs_per_client": len(pvs), "rate_drop": round(1.0 - rates["loaded"] / idle, 3),
             "rates_per_s": {k: round(v, 3) for k, v in rates.items()}, "clients_alive": alive,
             "clients_receiving_during_run": grown, "evaluations": LOAD_EVALS,
-            "cpu_s_per_evaluation_loaded": cpu}
+            "cpu_s_per_evaluation_loaded": cpu, "spurious_pauses": pauses}
 
 
 def soak(stack: Stack, op: Operator, initial: np.ndarray, minutes: float) -> dict[str, Any]:
