@@ -221,6 +221,23 @@ def test_stuck_magnet_ignores_its_setpoint_until_cleared(ioc, initial):
     assert get(ioc.sim("STUCK_MAGNET")) == ""
 
 
+def test_a_clamped_setpoint_holds_another_value_than_written_and_completes(ioc, initial):
+    sp, rb = ioc.magnet_pvs[3]
+    put(ioc.sim("SP_CLAMP"), "ON")
+    target = initial[3] + 20.0
+    assert put_status(sp, target) == dbr.ECA_NORMAL  # as an ao record clamping a put: no error
+    held = get(sp)
+    assert held == pytest.approx(initial[3], abs=1e-3) and held != pytest.approx(target)
+    assert get(rb) == pytest.approx(held)
+    if ioc.server == "epics":  # EPICS base clamps, at the narrowed drive limits
+        assert get(f"{sp}.DRVH") == pytest.approx(initial[3], abs=1e-3)
+    put(ioc.sim("CLEAR_FAULTS"), "CLEAR")
+    assert get(ioc.sim("SP_CLAMP"), as_string=True) == "OFF"
+    assert put_status(sp, target) == dbr.ECA_NORMAL and get(sp) == pytest.approx(target)
+    if ioc.server == "epics":
+        assert get(f"{sp}.DRVH") == ioc.settings.kickers.drvh
+
+
 def test_drift_changes_the_beam_but_not_the_readbacks(ioc, initial):
     count = get(ioc.sim("UPDATES"))
     before = true_size(ioc)

@@ -43,18 +43,15 @@ def assert_targets(result: dict[str, Any], kinds: list[str]) -> None:
 
 @pytest.mark.parametrize("server", SERVERS)
 def test_smoke_campaign(tmp_path: Path, server: str) -> None:
-    kinds = ["beam_loss", "vbsm_invalid", "daemon_sigkill"]
+    kinds = ["beam_loss", "vbsm_invalid", "write_clamped", "daemon_sigkill"]
     result = campaign(tmp_path, "--server", server, "--kinds", *kinds, "--parts", "faults", "fuzz",
                       "--fuzz-cases", "10", "--no-config-fuzz")[server]
     assert_targets(result, kinds)
-    for kind in ("beam_loss", "vbsm_invalid"):
+    for kind in ("beam_loss", "vbsm_invalid", "write_clamped"):
         assert result["faults"][kind]["states"] == {"PAUSED": 1}, result["faults"][kind]
+    # The IOC held another value than the daemon wrote, and the daemon said which and both values.
+    clamped = next(r for r in result["runs"] if r["kind"] == "write_clamped")
+    assert " holds " in clamped["msg"] and "after a write of" in clamped["msg"], clamped
     fuzz = result["fuzz"]["pvs"]
     assert fuzz["cases"] == 10 and fuzz["crashes"] == 0 and fuzz["state_changed_by_refused_write"] == 0, fuzz
     assert fuzz["bad_values_accepted"] == 0, fuzz
-
-
-def test_a_kind_without_ioc_support_says_why(tmp_path: Path) -> None:
-    result = campaign(tmp_path, "--server", "caproto", "--kinds", "write_clamped", "--parts", "faults")["caproto"]
-    row = result["faults"]["write_clamped"]
-    assert row == {"runs": 0, "injectable": False, "why": row["why"]} and "clamp" in row["why"], row

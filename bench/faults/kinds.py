@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from faults.stack import SETPOINTS, SETTLE_TIME, WRITE_TIMEOUT
+from faults.stack import SETTLE_TIME, WRITE_TIMEOUT
 
 if TYPE_CHECKING:
     from faults.campaign import RunContext
@@ -28,6 +28,12 @@ KINDS = ("beam_loss", "vbsm_stale", "vbsm_nan", "vbsm_invalid", "magnet_stuck", 
 WATCHED = {"beam_loss", "vbsm_stale", "vbsm_nan", "vbsm_invalid", "write_clamped", "pv_disconnect", "ioc_restart",
            "archive_unwritable", "slow_completion"}
 DAEMON_KINDS = {"daemon_sigkill", "daemon_sigterm"}
+#: Kinds switched by an OFF/ON control of the IOC: kind to its SIM: suffix.  write_clamped closes every
+#: setpoint's drive limits around its present value (SIM:SP_CLAMP; on the epics server EPICS base's ao
+#: record clamps at its DRVL/DRVH, which it does only while DRVH > DRVL), so the daemon's next move is held
+#: at the old value whichever of the run's magnets it moves.
+SIM_SWITCHES = {"beam_loss": "BEAM_LOSS", "vbsm_stale": "VBSM_STALE", "vbsm_nan": "VBSM_NAN",
+                "vbsm_invalid": "VBSM_INVALID", "write_clamped": "SP_CLAMP"}
 #: slow_completion ramps the magnets this many put-completion timeouts long.
 SLOW_RAMP = 2.5
 
@@ -44,24 +50,16 @@ class Fault:
         if self.kind == "vbsm_invalid" and ctx.op.get(SIM + "VBSM_INVALID", timeout=1.0) is None:
             return ("the IOC has no SIM:VBSM_INVALID (a finite VBSM reading with INVALID severity); "
                     "beam_loss covers NaN with INVALID")
-        if self.kind == "write_clamped" and ctx.stack.server != "epics":
-            return "the caproto IOC refuses a put beyond its drive limits instead of clamping it (--server epics clamps)"
         return None
 
     def inject(self, ctx: RunContext) -> None:
         op, stack = ctx.op, ctx.stack
-        if self.kind in ("beam_loss", "vbsm_stale", "vbsm_nan", "vbsm_invalid"):
-            ctx.require(op.put(SIM + self.kind.upper(), "ON"), f"SIM:{self.kind.upper()} ON")
+        if self.kind in SIM_SWITCHES:
+            ctx.require(op.put(SIM + SIM_SWITCHES[self.kind], "ON"), f"SIM:{SIM_SWITCHES[self.kind]} ON")
         elif self.kind == "magnet_stuck":
             name = ctx.moving_corrector()
             self.state["magnet"] = name
             ctx.require(op.put(SIM + "STUCK_MAGNET", name), f"SIM:STUCK_MAGNET {name}")
-        elif self.kind == "write_clamped":
-            pv = SETPOINTS[ctx.moving_index()]
-            held = op.get(pv)
-            self.state.update(pv=pv, drvh=op.get(pv + ".DRVH"), drvl=op.get(pv + ".DRVL"))
-            # Both drive limits at the present value: the daemon's next move of this magnet is clamped.
-            ctx.require(op.put(pv + ".DRVH", held) and op.put(pv + ".DRVL", held), f"{pv}.DRVH/DRVL {held}")
         elif self.kind == "slow_completion":
             ctx.require(op.put(SIM + "SETTLE_TIME", SLOW_RAMP * WRITE_TIMEOUT), "SIM:SETTLE_TIME")
         elif self.kind == "pv_disconnect":
@@ -85,13 +83,10 @@ class Fault:
     def clear(self, ctx: RunContext) -> None:
         """Take the fault off the machine (the cause is fixed; the operator then acts)."""
         op, stack = ctx.op, ctx.stack
-        if self.kind in ("beam_loss", "vbsm_stale", "vbsm_nan", "vbsm_invalid"):
-            op.put(SIM + self.kind.upper(), "OFF")
+        if self.kind in SIM_SWITCHES:
+            op.put(SIM + SIM_SWITCHES[self.kind], "OFF")
         elif self.kind == "magnet_stuck":
             op.put(SIM + "STUCK_MAGNET", "")
-        elif self.kind == "write_clamped":
-            op.put(self.state["pv"] + ".DRVL", self.state["drvl"])
-            op.put(self.state["pv"] + ".DRVH", self.state["drvh"])
         elif self.kind == "slow_completion":
             op.put(SIM + "SETTLE_TIME", SETTLE_TIME)
             time.sleep(SLOW_RAMP * WRITE_TIMEOUT)  # the late completions of the puts in flight come in

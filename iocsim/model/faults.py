@@ -1,7 +1,8 @@
 """Fault injection state of the simulated machine (no EPICS here).
 
 Faults are set by tests through the ``SIM:`` PVs: beam loss, a stale, NaN or
-INVALID beam-size monitor, a stuck magnet (see :class:`~iocsim.model.magnets.MagnetBank`)
+INVALID beam-size monitor, setpoints clamped by drive limits closed around their
+present values, a stuck magnet (see :class:`~iocsim.model.magnets.MagnetBank`)
 and a slow drift of the vertical kickers.
 """
 
@@ -67,7 +68,8 @@ class Faults:
     vbsm_stale: bool = False
     vbsm_nan: bool = False
     vbsm_invalid: bool = False
+    setpoint_clamp: bool = False
 
     def clear(self) -> None:
         """Remove every boolean fault."""
-        self.beam_loss = self.vbsm_stale = self.vbsm_nan = self.vbsm_invalid = False
+        self.beam_loss = self.vbsm_stale = self.vbsm_nan = self.vbsm_invalid = self.setpoint_clamp = False

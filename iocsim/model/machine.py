@@ -46,7 +46,7 @@ OFF_ON = ("OFF", "ON")
 CLEAR_STATES = ("IDLE", "CLEAR")
 #: Boolean fault controls: SIM: suffix to :class:`~iocsim.model.faults.Faults` attribute.
 FAULT_CONTROLS = {"BEAM_LOSS": "beam_loss", "VBSM_STALE": "vbsm_stale", "VBSM_NAN": "vbsm_nan",
-                  "VBSM_INVALID": "vbsm_invalid"}
+                  "VBSM_INVALID": "vbsm_invalid", "SP_CLAMP": "setpoint_clamp"}
 
 
 class Severity(IntEnum):
@@ -163,6 +163,7 @@ class SimMachine:
         self.orbit_period = 1.0 / settings.orbit_rate
         self.bank = MagnetBank(layout.correctors, settle)
         self.faults = Faults()
+        self._clamp_centres = self.bank.setpoints / self.scales  # the setpoints when SIM:SP_CLAMP went on
         self.drift = KickerDrift(len(self.names), np.arange(len(self.names)) < n_kickers, seed)
         self.model = model
         self.noise = VBSMNoise(settings.vbsm_noise)
@@ -257,8 +258,25 @@ class SimMachine:
 
     async def set_fault(self, suffix: str, on: bool) -> None:
         """Switch the boolean fault of control ``suffix`` (a key of :data:`FAULT_CONTROLS`)."""
+        if suffix == "SP_CLAMP" and on and not self.faults.setpoint_clamp:
+            self._clamp_centres = self.bank.setpoints / self.scales
         setattr(self.faults, FAULT_CONTROLS[suffix], bool(on))
         await self._post_current()
+
+    def drive_limits(self, index: int) -> tuple[float, float]:
+        """DRVL and DRVH of setpoint ``index`` [operator units]: its family's, or while ``SIM:SP_CLAMP`` is
+        on, a window of one tenth of its displayed precision either side of the value it held then."""
+        family = self.families[index]
+        if not self.faults.setpoint_clamp:
+            return family.drvl, family.drvh
+        centre, half = float(self._clamp_centres[index]), 10.0 ** -(family.precision + 1)
+        return max(centre - half, family.drvl), min(centre + half, family.drvh)
+
+    def held_value(self, index: int, value: float) -> float:
+        """What setpoint ``index`` holds after a write of ``value``: ``value`` within its drive limits,
+        else the limit passed (as an EPICS ``ao`` record clamps a put)."""
+        low, high = self.drive_limits(index)
+        return min(max(float(value), low), high)
 
     def check_stuck(self, name: str) -> None:
         """Raise ValueError unless ``name`` (stripped) is a corrector name or empty."""

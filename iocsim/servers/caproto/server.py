@@ -5,7 +5,10 @@
 it.  Values on PVs are in operator units (see each PV's EGU).  caproto checks
 a write against the channel's type and control limits and refuses one
 outside them (an EPICS base ``ao`` record would clamp it instead; see
-:mod:`iocsim.servers.epics.server`).
+:mod:`iocsim.servers.epics.server`).  While ``SIM:SP_CLAMP`` is on, a setpoint
+clamps a write to the narrow drive limits of
+:meth:`~iocsim.model.machine.SimMachine.drive_limits` and completes the put
+normally, as an ``ao`` record does.
 """
 
 from __future__ import annotations
@@ -144,10 +147,11 @@ class CaprotoIOC(MachineServer):
 
     def _put_magnet(self, index: int):
         async def hook(channel: HookedDouble, value: float) -> Any:
-            if not self.machine.set_magnet(index, value):  # no ramp: caproto posts the setpoint
+            held = self.machine.held_value(index, value)  # value, unless SIM:SP_CLAMP narrowed the limits
+            if not self.machine.set_magnet(index, held) and held == value:  # no ramp: caproto posts the setpoint
                 await self.machine.magnet_settled(index)
                 return value
-            await post(channel, float(value))
+            await post(channel, held)
             await self.machine.magnet_settled(index)
             return SkipWrite
         return hook

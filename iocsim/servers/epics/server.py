@@ -3,7 +3,7 @@
 Records are processed by EPICS base's C database and served by its CA
 server (rsrv); only device support is Python.  Setpoints are ``ao`` records
 with DRVL/DRVH from the configuration, so EPICS clamps a put beyond them and
-holds the limit.  Their puts are blocking: a put-callback completes when the
+holds the limit; ``SIM:SP_CLAMP`` narrows them around the present values.  Their puts are blocking: a put-callback completes when the
 magnet has settled.  Readbacks, the VBSM, the BPMs and the beam current are
 ``ai`` records whose severity says what is wrong (INVALID when the beam is
 lost or the VBSM invalid, MAJOR when a reading is out of range); a stale VBSM
@@ -126,7 +126,7 @@ class EpicsIOC(MachineServer):
         self.loop: asyncio.AbstractEventLoop | None = None
         self.names: list[str] = []
         self._rejected: dict[str, str] = {}
-        self._setpoints: dict[str, tuple[Any, Any]] = {}
+        self._setpoints: dict[str, tuple[Any, int]] = {}
         self._build_magnets()
         self._build_monitors()
         self._build_sim()
@@ -152,7 +152,7 @@ class EpicsIOC(MachineServer):
                               always_update=True, blocking=True, ASG=SETPOINTS, **units)
             rb = self._record(builder.aIn, rb_name, initial_value=value, LOPR=family.drvl, HOPR=family.drvh,
                               ASG=READONLY, **units)
-            self._setpoints[sp_name] = (sp, family)
+            self._setpoints[sp_name] = (sp, index)
             self.sp.append(sp)
             self.rb.append(rb)
 
@@ -185,8 +185,9 @@ class EpicsIOC(MachineServer):
                                 EGU=pv.units, PREC=pv.precision, on_update=action, **control)
 
         def enum(suffix: str, states: tuple[str, str], action: Callable[[int], Any]) -> Any:
+            # blocking: a put completes once the fault is in effect (as caproto's awaited hook does)
             return self._record(builder.boolOut, s.sim(suffix), initial_value=states.index(pvs[suffix].initial),
-                                ZNAM=states[0], ONAM=states[1], on_update=action, **control)
+                                ZNAM=states[0], ONAM=states[1], on_update=action, blocking=True, **control)
 
         readonly = {"ASG": READONLY}
         self.sim_records: dict[str, Any] = {
@@ -248,7 +249,17 @@ class EpicsIOC(MachineServer):
     def _put_fault(self, suffix: str) -> Callable[[int], Any]:
         async def update(value: int) -> None:
             await self.machine.set_fault(suffix, bool(value))
+            if suffix == "SP_CLAMP":
+                self._apply_drive_limits()
         return update
+
+    def _apply_drive_limits(self) -> None:
+        """Give every setpoint record the machine's DRVL/DRVH (narrowed while SIM:SP_CLAMP is on): EPICS
+        base's ao record then clamps a put itself (it clamps only while DRVH > DRVL)."""
+        for index, sp in enumerate(self.sp):
+            low, high = self.machine.drive_limits(index)  # DRVL first: DRVH stays above it on the way
+            sp.set_field("DRVL", repr(low))
+            sp.set_field("DRVH", repr(high))
 
     async def _put_clear(self, value: int) -> None:
         if value:
@@ -265,7 +276,7 @@ class EpicsIOC(MachineServer):
             self._pending[ctypes.addressof(message)] = _decode(message)
             return
         asked = self._pending.pop(ctypes.addressof(message), None)
-        sp, family = self._setpoints[record]
+        sp, index = self._setpoints[record]
         user, host = (message.userid or b"").decode(), (message.hostid or b"").decode()
         rejected = self._rejected.pop(record, None)
         if field not in ("", "VAL"):
@@ -277,7 +288,7 @@ class EpicsIOC(MachineServer):
         else:
             held = sp.get()
             self.audit.write(pv=name, asked=asked, held=held, user=user, host=host, accepted=True,
-                             reason=clamp_reason(asked, held, family.drvl, family.drvh))
+                             reason=clamp_reason(asked, held, *self.machine.drive_limits(index)))
 
     # ----------------------------------------------------------------- start
     def start(self, loop: asyncio.AbstractEventLoop, interfaces: Sequence[str]) -> None:
@@ -314,3 +325,5 @@ class EpicsIOC(MachineServer):
         elif suffix == "CLEAR_FAULTS":
             value = CLEAR_STATES.index(value)
         record.set(value)
+        if suffix == "SP_CLAMP":  # CLEAR_FAULTS switched it off
+            self._apply_drive_limits()
