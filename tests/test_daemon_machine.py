@@ -1,7 +1,8 @@
-"""The daemon's setpoint write path (``PutBatch``) against the real soft IOC over loopback."""
+"""The daemon's setpoint write and read paths (``PutBatch``, ``Machine``) against the real soft IOC over loopback."""
 
 from __future__ import annotations
 
+import threading
 import time
 
 import epics
@@ -9,7 +10,8 @@ import numpy as np
 import pytest
 from epics import dbr
 
-from tuner.daemon.machine import PutBatch
+from tuner.daemon.machine import Machine, PutBatch
+from tuner.daemon.settings import daemon_settings
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -78,3 +80,28 @@ def test_completion_waits_for_the_magnets_to_settle(ioc, magnets):
     assert batch.put(target[:5] + 1.0, timeout=10.0)
     assert batch.failed() == [] and batch.late() == []
     np.testing.assert_allclose(_read(rbs[:5]), target[:5] + 1.0, rtol=0, atol=1e-9)
+
+
+def test_a_read_left_pending_by_a_refused_request_is_asked_again(ioc, magnets):
+    """pyepics marks a get pending before libca takes it and keeps the mark when libca refuses it
+    (ECA_DISCONN as the IOC dies); without a fresh request every later read waits out its timeout."""
+    sps, _ = magnets
+    settings = daemon_settings(None)
+    prefix = sps[0].pvname.split("VKICK:")[0]  # the session IOC's, in place of CESR:
+    names = {key: value.replace("CESR:", prefix) for key, value in settings["machine"].items() if isinstance(value, str)}
+    names["undulator_bpms"] = [name.replace("CESR:", prefix) for name in settings["machine"]["undulator_bpms"]]
+    machine = Machine({**settings["machine"], **names, "connect_timeout": 1.0}, settings["watch"], threading.Event())
+    current = names["beam_current"]
+    machine.connect()
+    try:
+        deadline = time.monotonic() + 10.0
+        while machine.disconnected():
+            assert time.monotonic() < deadline, machine.disconnected()
+            time.sleep(0.05)
+        current = machine._pvs[current]
+        for chid, ftype in ((sps[0].chid, dbr.DOUBLE), (current.chid, epics.ca.field_type(current.chid))):
+            epics.ca.get_cache(epics.ca.name(chid)).get_results[ftype] = [epics.ca.GET_PENDING]  # what it leaves
+        np.testing.assert_array_equal(machine.read_setpoints(), _read(sps))
+        assert machine.beam_current() > 0
+    finally:
+        machine.close()

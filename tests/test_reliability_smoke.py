@@ -43,7 +43,7 @@ def assert_targets(result: dict[str, Any], kinds: list[str]) -> None:
 
 @pytest.mark.parametrize("server", SERVERS)
 def test_smoke_campaign(tmp_path: Path, server: str) -> None:
-    kinds = ["beam_loss", "vbsm_invalid", "write_clamped", "daemon_sigkill"]
+    kinds = ["beam_loss", "vbsm_invalid", "write_clamped", "ioc_restart", "daemon_sigkill"]
     result = campaign(tmp_path, "--server", server, "--kinds", *kinds, "--parts", "faults", "fuzz",
                       "--fuzz-cases", "10", "--no-config-fuzz")[server]
     assert_targets(result, kinds)

@@ -241,18 +241,29 @@ class Judge:
 
     def _resume(self, attempts: int = 8, period: float = 3.0) -> bool:
         """RESUME as operators.md says: while the cause persists it is refused with the reason in MSG
-        (a reconnecting IOC takes 10-15 s), so try again; True once accepted.  A refusal whose MSG
-        names no cause ends the attempts."""
+        (a reconnecting IOC takes 10-15 s), so try again; True once accepted.  The daemon refuses either
+        the write itself or, once its worker has checked the machine, in MSG alone ("RESUME refused:
+        waiting for K of N PVs to reconnect"), so both count as refused.  A refusal whose MSG names no
+        cause ends the attempts."""
         op = self.op
         for _ in range(attempts):
             _, stamp = op.msg_stamped()
             if op.command("RESUME"):
-                return True
+                outcome = op.wait(lambda: self._resume_outcome(stamp), SETTLE)
+                if outcome != "refused":
+                    return outcome == "accepted"
             text, new_stamp = op.msg_stamped()
             if new_stamp == stamp or "refused" not in text:
                 return False
             time.sleep(period)
         return False
+
+    def _resume_outcome(self, stamp: float) -> str | None:
+        """``accepted`` once the run goes on, ``refused`` once MSG says the worker refused RESUME."""
+        if self.op.state() in ("RUNNING", "DONE"):
+            return "accepted"
+        text, new_stamp = self.op.msg_stamped()
+        return "refused" if new_stamp != stamp and "RESUME refused" in text else None
 
     def _next(self, choice: str, state: str | None) -> tuple[bool, int, int]:
         """Write ``choice`` in ``state``; (did what the docs say, restores asked, restores exact)."""

@@ -29,6 +29,26 @@ class MachineFault(RuntimeError):
 #: What pyepics raises when a Channel Access call fails (a disconnect mid-call, a bad status).
 _CA_ERRORS = (epics.ca.ChannelAccessException, epics.ca.ChannelAccessGetFailure, epics.ca.CASeverityException)
 
+def _ask_afresh(chids: Sequence[int]) -> None:
+    """Drop pyepics' "get pending" marks of ``chids`` so that the next get sends a request.
+
+    pyepics marks a get pending before libca takes the request and sends no new request while the
+    mark stands.  When libca refuses the request (the channel's circuit went down that moment:
+    ECA_DISCONN), the mark is never cleared, and every later read of that channel waits out its
+    timeout, for good: after an IOC restart the daemon could not read a setpoint again.  Reads here
+    run on one thread and wait for their replies, so a mark met before a read is such a leftover
+    (or a reply that timed out, which is asked again).
+    """
+    for chid in chids:
+        entry = epics.ca.get_cache(epics.ca.name(chid))
+        if entry is None:
+            continue
+        with entry.lock:
+            for ftype, (last,) in list(entry.get_results.items()):
+                if last is epics.ca.GET_PENDING:
+                    entry.get_results[ftype] = [None]
+
+
 #: EPICS alarm severities, by the value Channel Access carries.
 SEVERITIES = ("NO_ALARM", "MINOR", "MAJOR", "INVALID")
 
@@ -201,6 +221,7 @@ class Machine:
         """
         chids = [self._pvs[name].chid for name in self.setpoint_pvs]
         timeout = self.cfg["connect_timeout"]
+        _ask_afresh(chids)
         try:
             for chid in chids:
                 epics.ca.get(chid, ftype=dbr.DOUBLE, wait=False)
@@ -273,6 +294,7 @@ class Machine:
         """Each setpoint's control limits as its IOC serves them (DRVL/DRVH of an ao record) [PV units];
         NaN where the IOC publishes none (both 0)."""
         low, high = [], []
+        _ask_afresh([self._pvs[name].chid for name in self.setpoint_pvs])
         for name in self.setpoint_pvs:
             try:
                 ctrl = self._pvs[name].get_ctrlvars(timeout=self.cfg["connect_timeout"]) or {}
@@ -331,6 +353,7 @@ class Machine:
     # -- internals -------------------------------------------------------------
     def _get(self, name: str) -> float:
         pv = self._pvs[name]
+        _ask_afresh([pv.chid])
         try:
             value = pv.get(use_monitor=False, timeout=self.cfg["connect_timeout"])
         except _CA_ERRORS as exc:
