@@ -82,6 +82,8 @@ def campaign(server: str, args: argparse.Namespace, ports: Ports, features: set[
                     traceback.print_exc(file=sys.stderr)
                 record["run"] = index
                 records.append(record)
+                with (work / server / "records.jsonl").open("a") as out:  # what an interrupted campaign leaves
+                    out.write(json.dumps(record) + "\n")
                 print(f"[{server}] {kind:18} {algorithm:4} -> {_line(record)}", file=sys.stderr, flush=True)
         result: dict[str, Any] = {"faults": tally(records)}
         parts = set(args.parts)
@@ -160,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--clients", type=int, default=100, help="monitoring clients of the load test")
     parser.add_argument("--soak-minutes", type=float, default=2.0, help="soak length (full campaign: 20)")
     parser.add_argument("--out", type=Path, default=None, help="JSON file (default bench/results/reliability.json)")
-    parser.add_argument("--keep", action="store_true", help="keep the work directory (logs, archives, audit)")
+    parser.add_argument("--keep", action="store_true",
+                        help="keep the work directory (logs, archives, audit, records.jsonl: one line per run)")
     parser.add_argument("--table", type=Path, default=None, metavar="JSON",
                         help="print the tables of docs/reliability.md from a result file and exit")
     args = parser.parse_args(argv)

@@ -188,6 +188,8 @@ def test_an_internal_failure_ends_the_run_in_fault_and_restore_still_works(worke
     w.wait_message("initial setpoints of run")
     assert w["STATE"] == State.IDLE
     np.testing.assert_allclose(setpoints(), before, rtol=0, atol=1e-9)
+    # An archive that could not take its end record gets it at the next command (the disk has room again).
+    assert load_run(w["ARCHIVE"]).state == "FAULT"
 
 
 def test_start_with_an_algorithm_out_of_the_enum_is_refused(worker, tmp_path):
@@ -247,6 +249,14 @@ def test_resume_is_refused_while_pvs_are_disconnected(worker):
     w.command("RESUME")
     w.wait_evals(n + 1)
     assert w["FAULTS"] == 1
+    magnet = w.machine._pvs["CESR:VKICK:10:SP"]
+    magnet.connected = False  # ABORT waits for the setpoints its abort setting writes, the run stays
+    w.wait_state(State.PAUSED)
+    w.command("ABORT")
+    message = w.wait_message("ABORT refused")
+    assert "waiting for 1 of 81 setpoint PVs to reconnect" in message and "CESR:VKICK:10:SP" in message
+    assert w["STATE"] == State.PAUSED
+    magnet.connected = True
     w.command("ABORT")
     w.wait_state(State.IDLE)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -194,6 +195,8 @@ class Judge:
         else:
             self._after_machine_fault(fault, ctx, record)
         record["writes_outside_limits"] = writes_outside_limits(stack, offset)
+        if op.state() in ENDED:  # the run has ended: its end record is written as the state is published
+            op.wait(lambda: _finished(ctx.archive), SETTLE)
         ok, note = check_archive(ctx.archive, self.initial, n_before)
         record.update(archive_ok=ok, archive=note)
         alive = stack.daemon.alive() and op.heartbeat_advances()
@@ -239,38 +242,50 @@ class Judge:
         if record["restored_exact"] < record["restores"]:
             record["restore_diff"] = self.last_diff  # (PV, held, initial) of the first setpoints not restored
 
-    def _resume(self, attempts: int = 8, period: float = 3.0) -> bool:
-        """RESUME as operators.md says: while the cause persists it is refused with the reason in MSG
-        (a reconnecting IOC takes 10-15 s), so try again; True once accepted.  The daemon refuses either
-        the write itself or, once its worker has checked the machine, in MSG alone ("RESUME refused:
-        waiting for K of N PVs to reconnect"), so both count as refused.  A refusal whose MSG names no
-        cause ends the attempts."""
+    def _retried(self, name: str, took: Callable[[float], bool], attempts: int = 20, period: float = 3.0) -> bool:
+        """Write command ``name`` as operators.md says: while its cause persists (PVs reconnecting, some
+        10-15 s after an IOC restart, longer on a loaded machine) it is refused with the reason in MSG, so
+        try again; True once ``took`` (given the time of MSG before the write) says the daemon took it.  The daemon refuses either the write itself
+        or, once its worker has checked the machine, in MSG alone ("RESUME refused: waiting for K of N PVs
+        to reconnect"); both count as refused.  A refusal whose MSG names no cause ends the attempts."""
         op = self.op
         for _ in range(attempts):
             _, stamp = op.msg_stamped()
-            if op.command("RESUME"):
-                outcome = op.wait(lambda: self._resume_outcome(stamp), SETTLE)
+            if op.command(name):
+                outcome = op.wait(lambda: "took" if took(stamp) else self._refused(name, stamp), SETTLE)
                 if outcome != "refused":
-                    return outcome == "accepted"
+                    return outcome == "took"
             text, new_stamp = op.msg_stamped()
             if new_stamp == stamp or "refused" not in text:
                 return False
             time.sleep(period)
         return False
 
-    def _resume_outcome(self, stamp: float) -> str | None:
-        """``accepted`` once the run goes on, ``refused`` once MSG says the worker refused RESUME."""
-        if self.op.state() in ("RUNNING", "DONE"):
-            return "accepted"
+    def _refused(self, name: str, stamp: float) -> str | None:
         text, new_stamp = self.op.msg_stamped()
-        return "refused" if new_stamp != stamp and "RESUME refused" in text else None
+        return "refused" if new_stamp != stamp and f"{name} refused" in text else None
+
+    def _resume(self) -> bool:
+        return self._retried("RESUME", lambda _: self.op.state() in ("RUNNING", "DONE"))
+
+    def _restore(self) -> bool:
+        """RESTORE, retried while refused; True once the daemon says it took it (the moves may go on)."""
+        def took(stamp: float) -> bool:
+            text, new_stamp = self.op.msg_stamped()
+            return new_stamp != stamp and ("RESTORE:" in text or "restored" in text)
+        return self._retried("RESTORE", took)
 
     def _next(self, choice: str, state: str | None) -> tuple[bool, int, int]:
         """Write ``choice`` in ``state``; (did what the docs say, restores asked, restores exact)."""
         op = self.op
         if not op.heartbeat_advances():  # the worker is gone: a command would be queued for nobody
             return False, 1, 0
-        accepted = self._resume() if choice == "RESUME" else op.command(choice)
+        if choice == "RESUME":
+            accepted = self._resume()
+        elif choice == "ABORT":
+            accepted = self._retried("ABORT", lambda _: op.state() in ("ABORTING", "IDLE", "FAULT"))
+        else:
+            accepted = self._restore()
         if choice == "RESUME":
             ok = accepted and bool(op.wait_state(("RUNNING", "DONE"), SETTLE))
             end = op.wait_state(ENDED + ("PAUSED",), FINISH)
@@ -343,7 +358,7 @@ class Judge:
             exact = bool(op.wait(self.restored, RESTORE_WAIT))
             record.update(next_ok=bool(ok), restores=1, restored_exact=int(exact))
             return
-        accepted = op.command("RESTORE")
+        accepted = self._restore()
         exact = accepted and bool(op.wait(self.restored, RESTORE_WAIT))
         ok = exact and (not unfinished or bool(op.wait(lambda: _finished(ctx.archive), SETTLE)))
         if fault.kind == "daemon_sigterm":

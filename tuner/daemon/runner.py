@@ -22,6 +22,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -162,6 +163,9 @@ class Runner:
         self.knobs: Any = None
         self.journal: Journal | None = None
         self.recovered: RunInfo | None = None
+        #: An archive whose last record could not be written (disk full), with that record: written at the
+        #: next command, once there is room, so that the run does not stay UNFINISHED.
+        self._unclosed: tuple[Path, Callable[[Journal], None]] | None = None
         self.ready = False  # knobs loaded and every PV connected once
         #: Exit code once :meth:`serve` has returned after :meth:`request_stop` (None before).
         self.exit_code: int | None = None
@@ -289,6 +293,7 @@ class Runner:
 
     # -- commands --------------------------------------------------------------
     def _command(self, command: Command, params: Mapping[str, Any]) -> None:
+        self._close_unclosed()
         event = Event.from_command(command)
         if allowed(self.core.state, event):
             try:
@@ -305,6 +310,9 @@ class Runner:
         if event is Event.DISCARD:
             if self.recovered is None:
                 raise Refused("DISCARD refused: there is no unfinished run to discard")
+            return
+        if event is Event.ABORT:
+            self._check_abort()
             return
         if event not in (Event.START, Event.RESUME, Event.RESTORE, Event.APPLY_BEST):
             return
@@ -330,6 +338,17 @@ class Runner:
             raise
         except Exception as exc:  # whatever stops the command is its reason, the state is unchanged
             raise Refused(f"{name} refused: {exc}") from exc
+
+    def _check_abort(self) -> None:
+        """Refuse ABORT while a setpoint its abort setting writes is disconnected: the write would fail
+        and end the run in FAULT, where waiting for the IOC ends it as asked."""
+        mode = self.settings["run"]["on_abort"]
+        if mode == "keep":
+            return
+        lost = [name for name in self.machine.disconnected() if name in self.machine.setpoint_pvs]
+        if lost:
+            raise Refused(f"ABORT refused: waiting for {len(lost)} of {len(self.machine.setpoint_pvs)} setpoint PVs "
+                          f"to reconnect to write the abort setting ({mode}): {name_list(lost)}")
 
     def _prepare_start(self, params: Mapping[str, Any]) -> Prepared:
         if self.recovered is not None:
@@ -590,9 +609,28 @@ class Runner:
             last(journal)
         except OSError as exc:
             log.error("could not write to the archive %s: %s", journal.path, exc)
+            self._unclosed = (journal.path, last)
         finally:
             with contextlib.suppress(OSError):
                 journal.close()
+
+    def _close_unclosed(self) -> None:
+        """Write the last record of an archive that could not take it when the run ended, if there is
+        room now; otherwise keep trying at later commands."""
+        if self._unclosed is None:
+            return
+        path, last = self._unclosed
+        try:
+            journal = Journal.reopen(path)
+            try:
+                last(journal)
+            finally:
+                journal.close()
+        except OSError as exc:
+            log.error("the archive %s still cannot take its last record: %s", path, exc)
+            return
+        self._unclosed = None
+        log.info("the archive %s got its last record", path)
 
     # -- evaluations -----------------------------------------------------------
     def _evaluate_next(self) -> None:
