@@ -149,6 +149,24 @@ def markdown(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def pooled(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """Result files as one: per server the fault runs of all of them tallied together; each other part
+    (fuzz, access, load, soak) from the last file that has it."""
+    from faults.campaign import tally
+
+    out: dict[str, Any] = {}
+    for result in results:
+        for server, res in result.items():
+            if server == "bench" or not isinstance(res, dict) or "faults" not in res:
+                continue
+            row = out.setdefault(server, {"runs": []})
+            row.update({k: v for k, v in res.items() if k not in ("faults", "runs")})
+            row["runs"] += res.get("runs", [])
+    for row in out.values():
+        row["faults"] = tally(row["runs"])
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=3, help="runs per fault kind (full campaign: 20)")
@@ -164,11 +182,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="JSON file (default bench/results/reliability.json)")
     parser.add_argument("--keep", action="store_true",
                         help="keep the work directory (logs, archives, audit, records.jsonl: one line per run)")
-    parser.add_argument("--table", type=Path, default=None, metavar="JSON",
-                        help="print the tables of docs/reliability.md from a result file and exit")
+    parser.add_argument("--table", type=Path, nargs="+", default=None, metavar="JSON",
+                        help="print the tables of docs/reliability.md from result files and exit (several: the "
+                             "runs of each server pooled, e.g. campaigns run in parallel with other --seed)")
     args = parser.parse_args(argv)
     if args.table:
-        print(markdown(json.loads(args.table.read_text())))
+        print(markdown(pooled([json.loads(path.read_text()) for path in args.table])))
         return 0
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))  # stop the stack on the way out
     ports = Ports.free()

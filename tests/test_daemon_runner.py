@@ -22,7 +22,7 @@ from tests.fixtures.daemon import SETPOINTS, daemon_config, reset_setpoints
 from tests.fixtures.ioc import spare_config, start_ioc, stop_ioc_process
 from tuner.daemon.core import Command, State
 from tuner.daemon.journal import list_runs, load_run
-from tuner.daemon.machine import Machine, corrector_names
+from tuner.daemon.machine import Machine, MachineFault, corrector_names
 from tuner.daemon.runner import Runner
 from tuner.daemon.settings import daemon_settings
 
@@ -262,9 +262,9 @@ def test_resume_is_refused_while_pvs_are_disconnected(worker):
 
 
 # -- item 6: an unfinished run blocks START until RESTORE, DISCARD or RESUME ------------------
-def _crash_mid_run(worker, **run):
+def _crash_mid_run(worker, watch: dict | None = None, **run):
     """A worker that stopped mid-run without closing its archive, as after SIGKILL; returns its archive."""
-    w = worker(run={"rcds_max_evals": 30, **run})
+    w = worker(run={"rcds_max_evals": 30, **run}, **({"watch": watch} if watch else {}))
     w.command("START", **run)
     w.wait_evals(5)
     w.close()
@@ -306,6 +306,26 @@ def test_resume_after_a_crash_replays_the_archive_and_finishes_the_run(worker):
     assert run.state == "DONE" and w["NEVAL"] == 30 and len(run.evaluations) == 30
     assert [e["index"] for e in run.evaluations] == list(range(1, 31))
     assert list_runs(crashed.path.parent) == [run]  # one archive: the same run, continued
+
+
+@pytest.mark.timeout(400)
+def test_a_resumed_run_whose_final_measurement_fails_is_closed_as_a_fault(worker, monkeypatch):
+    calm = {"vbsm_max_age": 30.0}  # no pause for a loaded machine's late readings on the way
+    crashed = _crash_mid_run(worker, watch=calm, rcds_max_evals=10)
+    w = worker(run={"rcds_max_evals": 10}, watch=calm)
+    measure = w.runner._measure
+
+    def final_fails(interruptible: bool = True):
+        if not interruptible:  # the final measurement (the resumed run makes no initial one)
+            raise MachineFault("VBSM CESR:VBSM:SIGY is stale: no new reading for 3 s")
+        return measure(interruptible)
+
+    monkeypatch.setattr(w.runner, "_measure", final_fails)
+    w.command("RESUME")
+    w.wait_state(State.FAULT, timeout=300)
+    assert "END_RUN failed" in w["MSG"]
+    run = load_run(crashed.path)
+    assert run.state == "FAULT" and len(run.evaluations) == w["NEVAL"]  # closed, nothing lost
 
 
 def test_restore_and_apply_best_with_nothing_to_do_are_refused(worker):
