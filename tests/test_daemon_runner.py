@@ -21,7 +21,7 @@ import pytest
 from tests.fixtures.daemon import SETPOINTS, daemon_config, reset_setpoints
 from tests.fixtures.ioc import spare_config, start_ioc, stop_ioc_process
 from tuner.daemon.core import Command, State
-from tuner.daemon.journal import list_runs, load_run
+from tuner.daemon.journal import Journal, list_runs, load_run
 from tuner.daemon.machine import Machine, MachineFault, corrector_names
 from tuner.daemon.runner import Runner
 from tuner.daemon.settings import daemon_settings
@@ -320,7 +320,15 @@ def test_a_resumed_run_whose_final_measurement_fails_is_closed_as_a_fault(worker
             raise MachineFault("VBSM CESR:VBSM:SIGY is stale: no new reading for 3 s")
         return measure(interruptible)
 
+    append = Journal.append
+
+    def slow_end(journal, kind, **fields):  # a slow disk: FAULT must not be shown before the end record
+        if kind == "end":
+            time.sleep(1.0)
+        append(journal, kind, **fields)
+
     monkeypatch.setattr(w.runner, "_measure", final_fails)
+    monkeypatch.setattr(Journal, "append", slow_end)
     w.command("RESUME")
     w.wait_state(State.FAULT, timeout=300)
     assert "END_RUN failed" in w["MSG"]

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from faults.kinds import DAEMON_KINDS, WATCHED, Fault, changed_indices
+from faults.kinds import DAEMON_KINDS, SIGTERM_EXIT, WATCHED, Fault, changed_indices
 from faults.operator import Operator
 from faults.stack import CORRECTORS, ROOT, SETPOINTS, Stack, limits_of
 from tuner.daemon.journal import load_run, unfinished_runs
@@ -321,7 +321,7 @@ class Judge:
             closed = _finished(ctx.archive)
             record.update(restored_on_stop=restored_on_stop, archive_closed_on_stop=closed)
             if code is None:
-                ctx.notes.append("the daemon did not exit within 20 s of SIGTERM")
+                ctx.notes.append(f"the daemon did not exit within {SIGTERM_EXIT:g} s of SIGTERM")
         fault.clear(ctx)  # restarts the daemon
         op.wait(lambda: op.state() is not None, SETTLE)
         record.update(state_reached=op.state(), msg=op.msg())

@@ -34,6 +34,8 @@ DAEMON_KINDS = {"daemon_sigkill", "daemon_sigterm"}
 #: at the old value whichever of the run's magnets it moves.
 SIM_SWITCHES = {"beam_loss": "BEAM_LOSS", "vbsm_stale": "VBSM_STALE", "vbsm_nan": "VBSM_NAN",
                 "vbsm_invalid": "VBSM_INVALID", "write_clamped": "SP_CLAMP"}
+#: Longest wait for the daemon to exit after SIGTERM [s].
+SIGTERM_EXIT = 60.0
 #: slow_completion ramps the magnets this many put-completion timeouts long.
 SLOW_RAMP = 2.5
 
@@ -76,7 +78,9 @@ class Fault:
         elif self.kind == "daemon_sigkill":
             stack.kill_daemon(signal.SIGKILL)
         elif self.kind == "daemon_sigterm":
-            self.state["exit"] = stack.kill_daemon(signal.SIGTERM)
+            # The abort setting is applied first: at load 27 on 2 cores noticing the signal mid-write and
+            # restoring took 16 s, and exiting more; a clean stop is judged within a minute.
+            self.state["exit"] = stack.kill_daemon(signal.SIGTERM, timeout=SIGTERM_EXIT)
         else:
             raise ValueError(f"unknown fault kind {self.kind!r}")
 

@@ -417,8 +417,10 @@ class Runner:
             self._say(decision.message)
             return
         log.info(decision.message)
-        # DONE is shown only once the final setting is applied and measured.
-        show_after = Action.END_RUN in decision.actions
+        # DONE is shown only once the final setting is applied and measured, FAULT once the run's archive
+        # is closed: a client that sees the state and reads the archive finds its end record.
+        stopping = Action.SAFE_STOP in decision.actions
+        show_after = Action.END_RUN in decision.actions or stopping
         if not show_after:
             self.publish(STATE=decision.state, FAULTS=self.core.faults)
             self._say(decision.message)
@@ -431,7 +433,8 @@ class Runner:
                 self._feed(Event.FAILED, f"{action.name} failed: {exc}")
                 return
         if show_after:
-            self.publish(STATE=decision.state, FAULTS=self.core.faults)
+            said = {"MSG": decision.message} if stopping else {}  # before the state: seen with it
+            self.publish(**said, STATE=decision.state, FAULTS=self.core.faults)
 
     def _act(self, action: Action) -> None:
         if action is Action.BEGIN_RUN:
