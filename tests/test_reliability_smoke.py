@@ -9,6 +9,7 @@ lost, no write outside the limits in the IOC's audit.
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -55,3 +56,17 @@ def test_smoke_campaign(tmp_path: Path, server: str) -> None:
     fuzz = result["fuzz"]["pvs"]
     assert fuzz["cases"] == 10 and fuzz["crashes"] == 0 and fuzz["state_changed_by_refused_write"] == 0, fuzz
     assert fuzz["bad_values_accepted"] == 0, fuzz
+
+
+def test_every_fuzz_value_is_bad_for_the_parameter_it_is_written_to() -> None:
+    """A value the parameter's own range admits is no bad write (0.5 is a fine RCDS:STEP)."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    from faults.fuzz import BAD_VALUES, bad_for
+    from tuner.daemon.control import run_params
+
+    for param in run_params("um", "mm", 3):
+        for value in BAD_VALUES:
+            value = bad_for(param.suffix, value)
+            if isinstance(value, float) and math.isfinite(value) and param.length == 1:
+                admitted = param.low <= value <= param.high and (param.kind is float or value.is_integer())
+                assert not admitted, (param.suffix, value)

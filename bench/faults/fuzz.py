@@ -18,10 +18,19 @@ from faults.operator import Operator
 from faults.stack import Stack
 from tuner.daemon.control import run_params
 
-#: Values that no run parameter may take, of every kind a client can send.
+#: Values that no run parameter may take, of every kind a client can send (0.5: none but a real parameter
+#: whose range holds it, which gets ten times its upper limit instead, see :func:`bad_for`).
 BAD_VALUES: tuple[Any, ...] = (float("nan"), float("inf"), float("-inf"), 1e300, -1e300, -1.0, -1e6, 1e9, 0.5,
                                "abc", "", "1e400", [], [1.0, 2.0], [1.0] * 7, [float("nan")] * 3)
 BAD_COMMANDS = ("RESUME", "PAUSE", "ABORT", "NOPE", "", 17.0, -1.0, float("nan"), "START START")
+
+
+def bad_for(suffix: str, value: Any) -> Any:
+    """``value``, or for a real run parameter whose range admits it, a number above that range."""
+    param = next((p for p in run_params("um", "mm", 3) if p.suffix == suffix), None)
+    if param is not None and param.kind is float and isinstance(value, float) and param.low <= value <= param.high:
+        return 10.0 * param.high
+    return value
 
 
 def writable_suffixes() -> list[str]:
@@ -49,7 +58,7 @@ def fuzz_pvs(stack: Stack, op: Operator, cases: int, rng: np.random.Generator) -
             suffix, value = "CMD", BAD_COMMANDS[int(rng.integers(len(BAD_COMMANDS)))]
         else:
             suffix = suffixes[int(rng.integers(len(suffixes)))]
-            value = BAD_VALUES[int(rng.integers(len(BAD_VALUES)))]
+            value = bad_for(suffix, BAD_VALUES[int(rng.integers(len(BAD_VALUES)))])
             if suffix in ("ALGO", "KNOBFILE"):
                 value = str(value) if not isinstance(value, list) else "/no/such/knobs.npz"
         before = _snapshot(op, suffixes)
