@@ -38,14 +38,22 @@ def writable_suffixes() -> list[str]:
     return ["ALGO", "KNOBFILE", *(p.suffix for p in run_params("um", "mm", 3))]
 
 
-def _snapshot(op: Operator, suffixes: list[str]) -> dict[str, Any]:
+def _snapshot(op: Operator, suffixes: list[str], tries: int = 3) -> dict[str, Any]:
+    """Every writable PV and the state; a read that times out (a loaded machine) is asked again, so that
+    it is not taken for a change."""
     values = {s: op.tuner(s, as_string=s in ("ALGO", "KNOBFILE")) for s in suffixes}
     values["STATE"] = op.state()
+    for _ in range(tries):
+        missing = [s for s, v in values.items() if v is None]
+        if not missing:
+            break
+        values.update({s: op.state() if s == "STATE" else op.tuner(s, as_string=s in ("ALGO", "KNOBFILE"))
+                       for s in missing})
     return {k: np.asarray(v).tolist() if isinstance(v, np.ndarray) else v for k, v in values.items()}
 
 
-def _same(a: dict[str, Any], b: dict[str, Any]) -> bool:
-    return all(np.array_equal(np.asarray(a[k], dtype=object), np.asarray(b[k], dtype=object)) for k in a)
+def _changed(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
+    return [k for k in a if not np.array_equal(np.asarray(a[k], dtype=object), np.asarray(b[k], dtype=object))]
 
 
 def fuzz_pvs(stack: Stack, op: Operator, cases: int, rng: np.random.Generator) -> dict[str, Any]:
@@ -80,9 +88,10 @@ def fuzz_pvs(stack: Stack, op: Operator, cases: int, rng: np.random.Generator) -
                 examples.append(f"accepted {suffix} <- {value!r}")
             op.put(op.prefix + suffix, before[suffix] if suffix != "CMD" else "ABORT")
             continue
-        if not _same(before, after):
+        if moved := _changed(before, after):
             changed += 1
-            examples.append(f"refused {suffix} <- {value!r} but the PVs changed")
+            examples.append(f"refused {suffix} <- {value!r} but {', '.join(moved)} changed: "
+                            + ", ".join(f"{k} {before[k]!r} -> {after[k]!r}" for k in moved)[:200])
         if op.refused_locally:  # never reached the daemon
             local += 1
             continue
