@@ -22,7 +22,7 @@ import numpy as np
 from faults.kinds import DAEMON_KINDS, SIGTERM_EXIT, WATCHED, Fault, changed_indices
 from faults.operator import Operator
 from faults.stack import CORRECTORS, ROOT, SETPOINTS, Stack, limits_of
-from tuner.daemon.journal import load_run, unfinished_runs
+from tuner.daemon.journal import SUFFIX, load_run, unfinished_runs
 
 SIM = "CESR:SIM:"
 #: Longest wait for the daemon to react to a fault, for a command to take effect, for a run to end [s].
@@ -181,8 +181,8 @@ class Judge:
         reset_machine(stack, op, self.initial)
         offset = audit_offset(stack)
         ctx.require(op.put(op.prefix + "ALGO", algorithm), "TUNER:ALGO")
-        start_run(op)
-        ctx.archive = Path(op.tuner("ARCHIVE", as_string=True))
+        # The archive by its run id (TUNER:ARCHIVE, a long string, has been read cut to an earlier value's length).
+        ctx.archive = stack.data_dir / f"{start_run(op)}{SUFFIX}"
         n_plan = int(op.tuner("NPLAN"))
         at = int(self.rng.integers(1, max(2, n_plan - 3)))
         record["spurious_pauses"] = self._wait_for_eval(at)
