@@ -21,8 +21,8 @@ import pytest
 from tests.fixtures.daemon import SETPOINTS, daemon_config, reset_setpoints
 from tests.fixtures.ioc import spare_config, start_ioc, stop_ioc_process
 from tuner.daemon.core import Command, State
-from tuner.daemon.journal import list_runs, load_run
-from tuner.daemon.machine import Machine, corrector_names
+from tuner.daemon.journal import Journal, list_runs, load_run
+from tuner.daemon.machine import Machine, MachineFault, corrector_names
 from tuner.daemon.runner import Runner
 from tuner.daemon.settings import daemon_settings
 
@@ -188,6 +188,8 @@ def test_an_internal_failure_ends_the_run_in_fault_and_restore_still_works(worke
     w.wait_message("initial setpoints of run")
     assert w["STATE"] == State.IDLE
     np.testing.assert_allclose(setpoints(), before, rtol=0, atol=1e-9)
+    # An archive that could not take its end record gets it at the next command (the disk has room again).
+    assert load_run(w["ARCHIVE"]).state == "FAULT"
 
 
 def test_start_with_an_algorithm_out_of_the_enum_is_refused(worker, tmp_path):
@@ -247,14 +249,22 @@ def test_resume_is_refused_while_pvs_are_disconnected(worker):
     w.command("RESUME")
     w.wait_evals(n + 1)
     assert w["FAULTS"] == 1
+    magnet = w.machine._pvs["CESR:VKICK:10:SP"]
+    magnet.connected = False  # ABORT waits for the setpoints its abort setting writes, the run stays
+    w.wait_state(State.PAUSED)
+    w.command("ABORT")
+    message = w.wait_message("ABORT refused")
+    assert "waiting for 1 of 81 setpoint PVs to reconnect" in message and "CESR:VKICK:10:SP" in message
+    assert w["STATE"] == State.PAUSED
+    magnet.connected = True
     w.command("ABORT")
     w.wait_state(State.IDLE)
 
 
 # -- item 6: an unfinished run blocks START until RESTORE, DISCARD or RESUME ------------------
-def _crash_mid_run(worker, **run):
+def _crash_mid_run(worker, watch: dict | None = None, **run):
     """A worker that stopped mid-run without closing its archive, as after SIGKILL; returns its archive."""
-    w = worker(run={"rcds_max_evals": 30, **run})
+    w = worker(run={"rcds_max_evals": 30, **run}, **({"watch": watch} if watch else {}))
     w.command("START", **run)
     w.wait_evals(5)
     w.close()
@@ -296,6 +306,34 @@ def test_resume_after_a_crash_replays_the_archive_and_finishes_the_run(worker):
     assert run.state == "DONE" and w["NEVAL"] == 30 and len(run.evaluations) == 30
     assert [e["index"] for e in run.evaluations] == list(range(1, 31))
     assert list_runs(crashed.path.parent) == [run]  # one archive: the same run, continued
+
+
+@pytest.mark.timeout(400)
+def test_a_resumed_run_whose_final_measurement_fails_is_closed_as_a_fault(worker, monkeypatch):
+    calm = {"vbsm_max_age": 30.0}  # no pause for a loaded machine's late readings on the way
+    crashed = _crash_mid_run(worker, watch=calm, rcds_max_evals=10)
+    w = worker(run={"rcds_max_evals": 10}, watch=calm)
+    measure = w.runner._measure
+
+    def final_fails(interruptible: bool = True):
+        if not interruptible:  # the final measurement (the resumed run makes no initial one)
+            raise MachineFault("VBSM CESR:VBSM:SIGY is stale: no new reading for 3 s")
+        return measure(interruptible)
+
+    append = Journal.append
+
+    def slow_end(journal, kind, **fields):  # a slow disk: FAULT must not be shown before the end record
+        if kind == "end":
+            time.sleep(1.0)
+        append(journal, kind, **fields)
+
+    monkeypatch.setattr(w.runner, "_measure", final_fails)
+    monkeypatch.setattr(Journal, "append", slow_end)
+    w.command("RESUME")
+    w.wait_state(State.FAULT, timeout=300)
+    assert "END_RUN failed" in w["MSG"]
+    run = load_run(crashed.path)
+    assert run.state == "FAULT" and len(run.evaluations) == w["NEVAL"]  # closed, nothing lost
 
 
 def test_restore_and_apply_best_with_nothing_to_do_are_refused(worker):

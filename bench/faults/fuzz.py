@@ -18,10 +18,19 @@ from faults.operator import Operator
 from faults.stack import Stack
 from tuner.daemon.control import run_params
 
-#: Values that no run parameter may take, of every kind a client can send.
+#: Values that no run parameter may take, of every kind a client can send (0.5: none but a real parameter
+#: whose range holds it, which gets ten times its upper limit instead, see :func:`bad_for`).
 BAD_VALUES: tuple[Any, ...] = (float("nan"), float("inf"), float("-inf"), 1e300, -1e300, -1.0, -1e6, 1e9, 0.5,
                                "abc", "", "1e400", [], [1.0, 2.0], [1.0] * 7, [float("nan")] * 3)
 BAD_COMMANDS = ("RESUME", "PAUSE", "ABORT", "NOPE", "", 17.0, -1.0, float("nan"), "START START")
+
+
+def bad_for(suffix: str, value: Any) -> Any:
+    """``value``, or for a real run parameter whose range admits it, a number above that range."""
+    param = next((p for p in run_params("um", "mm", 3) if p.suffix == suffix), None)
+    if param is not None and param.kind is float and isinstance(value, float) and param.low <= value <= param.high:
+        return 10.0 * param.high
+    return value
 
 
 def writable_suffixes() -> list[str]:
@@ -29,14 +38,22 @@ def writable_suffixes() -> list[str]:
     return ["ALGO", "KNOBFILE", *(p.suffix for p in run_params("um", "mm", 3))]
 
 
-def _snapshot(op: Operator, suffixes: list[str]) -> dict[str, Any]:
+def _snapshot(op: Operator, suffixes: list[str], tries: int = 3) -> dict[str, Any]:
+    """Every writable PV and the state; a read that times out (a loaded machine) is asked again, so that
+    it is not taken for a change."""
     values = {s: op.tuner(s, as_string=s in ("ALGO", "KNOBFILE")) for s in suffixes}
     values["STATE"] = op.state()
+    for _ in range(tries):
+        missing = [s for s, v in values.items() if v is None]
+        if not missing:
+            break
+        values.update({s: op.state() if s == "STATE" else op.tuner(s, as_string=s in ("ALGO", "KNOBFILE"))
+                       for s in missing})
     return {k: np.asarray(v).tolist() if isinstance(v, np.ndarray) else v for k, v in values.items()}
 
 
-def _same(a: dict[str, Any], b: dict[str, Any]) -> bool:
-    return all(np.array_equal(np.asarray(a[k], dtype=object), np.asarray(b[k], dtype=object)) for k in a)
+def _changed(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
+    return [k for k in a if not np.array_equal(np.asarray(a[k], dtype=object), np.asarray(b[k], dtype=object))]
 
 
 def fuzz_pvs(stack: Stack, op: Operator, cases: int, rng: np.random.Generator) -> dict[str, Any]:
@@ -49,7 +66,7 @@ def fuzz_pvs(stack: Stack, op: Operator, cases: int, rng: np.random.Generator) -
             suffix, value = "CMD", BAD_COMMANDS[int(rng.integers(len(BAD_COMMANDS)))]
         else:
             suffix = suffixes[int(rng.integers(len(suffixes)))]
-            value = BAD_VALUES[int(rng.integers(len(BAD_VALUES)))]
+            value = bad_for(suffix, BAD_VALUES[int(rng.integers(len(BAD_VALUES)))])
             if suffix in ("ALGO", "KNOBFILE"):
                 value = str(value) if not isinstance(value, list) else "/no/such/knobs.npz"
         before = _snapshot(op, suffixes)
@@ -71,9 +88,10 @@ def fuzz_pvs(stack: Stack, op: Operator, cases: int, rng: np.random.Generator) -
                 examples.append(f"accepted {suffix} <- {value!r}")
             op.put(op.prefix + suffix, before[suffix] if suffix != "CMD" else "ABORT")
             continue
-        if not _same(before, after):
+        if moved := _changed(before, after):
             changed += 1
-            examples.append(f"refused {suffix} <- {value!r} but the PVs changed")
+            examples.append(f"refused {suffix} <- {value!r} but {', '.join(moved)} changed: "
+                            + ", ".join(f"{k} {before[k]!r} -> {after[k]!r}" for k in moved)[:200])
         if op.refused_locally:  # never reached the daemon
             local += 1
             continue
