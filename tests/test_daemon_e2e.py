@@ -1,4 +1,8 @@
-"""End to end over Channel Access: soft IOC and daemon as separate processes, pyepics as operator."""
+"""End to end over Channel Access: soft IOC and daemon as separate processes, pyepics as operator.
+
+The tests marked ``@SERVER`` run against both iocsim servers (caproto and EPICS base's IOC core);
+the others against the caproto one.
+"""
 
 from __future__ import annotations
 
@@ -8,15 +12,18 @@ import time
 import numpy as np
 import pytest
 
+from tests.fixtures.daemon import read_setpoints
+from tests.fixtures.ioc import SERVERS
 from tuner.daemon.journal import list_runs, load_run, unfinished_runs
 
 pytestmark = pytest.mark.timeout(300)
 
-SETPOINTS = [f"CESR:VKICK:{n:02d}:SP" for n in range(1, 58)] + [f"CESR:SKQ:{n:02d}:SP" for n in range(1, 25)]
+#: Runs a test against the machine on each iocsim server.
+SERVER = pytest.mark.parametrize("ioc_server", SERVERS)
 
 
 @pytest.fixture
-def ca(ca_ports):
+def ca(machine_ioc):
     import epics
 
     def get(name, **kw):
@@ -31,10 +38,10 @@ def ca(ca_ports):
             time.sleep(0.1)
 
         def setpoints(self):
-            return np.array([get(n) for n in SETPOINTS], dtype=float)
+            return read_setpoints(machine_ioc.setpoints)
 
         def sim(self, suffix, value):
-            epics.caput("CESR:SIM:" + suffix, value, wait=True, timeout=5)
+            epics.caput(machine_ioc.pv("SIM:" + suffix), value, wait=True, timeout=5)
 
         def wait_state(self, *states, timeout=120.0):
             deadline = time.monotonic() + timeout
@@ -81,9 +88,11 @@ def test_knobs_built_from_the_model_without_a_knob_file_then_cached(daemon_facto
     assert cached.stat().st_mtime_ns == mtime
 
 
-def test_rcds_run_reduces_beam_size_and_applies_best(daemon_factory, ca):
+@SERVER
+def test_rcds_run_reduces_beam_size_and_applies_best_then_restore_puts_back_the_start_exactly(daemon_factory, ca):
     daemon_factory()
     assert ca.tuner("STATE") == "IDLE"
+    before = ca.setpoints()
     ca.put("CMD", "START")
     assert ca.wait_state("DONE") == "DONE"
     initial, best, final = (float(ca.tuner(k, as_string=False)) for k in ("INITIAL", "BEST", "FINAL"))
@@ -96,6 +105,11 @@ def test_rcds_run_reduces_beam_size_and_applies_best(daemon_factory, ca):
     run = load_run(ca.tuner("ARCHIVE"))
     assert run.state == "DONE" and len(run.evaluations) == len(history)
     assert np.allclose(ca.setpoints(), run.best()["setpoints"], atol=1e-6)  # best setting left applied
+    assert not np.array_equal(ca.setpoints(), before)
+    ca.put("CMD", "RESTORE")
+    ca.wait_msg("restored")
+    np.testing.assert_array_equal(ca.setpoints(), before)  # bit for bit
+    np.testing.assert_array_equal(run.start["initial"], before)
 
 
 def test_start_while_running_refused_and_pause_resume(daemon_factory, ca):
@@ -141,15 +155,19 @@ def test_parameters_frozen_while_running(daemon_factory, ca):
     ca.wait_state("IDLE")
 
 
-def test_abort_restores_initial_setpoints(daemon_factory, ca):
-    daemon_factory(rcds_max_evals=200)
+@SERVER
+def test_a_ga_run_started_then_aborted_puts_the_initial_setpoints_back_exactly(daemon_factory, ca):
+    daemon_factory(ga_generations=20)
+    ca.put("ALGO", "GA")
     before = ca.setpoints()
     ca.put("CMD", "START")
-    ca.wait_evals(4)
+    ca.wait_evals(4)  # the first is the start point (in the initial population), the others are not
     assert not np.allclose(ca.setpoints(), before)
     ca.put("CMD", "ABORT")
     ca.wait_state("IDLE")
-    assert np.allclose(ca.setpoints(), before, atol=1e-9)
+    np.testing.assert_array_equal(ca.setpoints(), before)  # bit for bit
+    run = load_run(ca.tuner("ARCHIVE"))
+    assert run.start["algorithm"] == "GA" and run.state == "ABORTED" and len(run.evaluations) >= 4
 
 
 def test_apply_best_after_pause(daemon_factory, ca):
@@ -167,7 +185,9 @@ def test_apply_best_after_pause(daemon_factory, ca):
     ca.wait_state("IDLE")
 
 
-@pytest.mark.parametrize("fault, words", [("BEAM_LOSS", "beam lost"), ("VBSM_STALE", "stale")])
+@pytest.mark.parametrize("ioc_server, fault, words", [
+    ("caproto", "BEAM_LOSS", "beam lost"), ("caproto", "VBSM_STALE", "stale"), ("epics", "BEAM_LOSS", "beam lost"),
+])
 def test_injected_fault_pauses_until_resumed(daemon_factory, ca, fault, words):
     daemon_factory(rcds_max_evals=200)
     ca.put("CMD", "START")
@@ -210,6 +230,7 @@ def test_ga_run_reduces_beam_size(daemon_factory, ca):
     assert len(ca.tuner("GA:FRONT:SIGY", as_string=False)) == len(ca.tuner("GA:FRONT:ORBIT", as_string=False)) > 0
 
 
+@SERVER
 def test_sigkill_mid_run_then_restart_finds_run_and_restores(daemon_factory, ca, tmp_path):
     daemon = daemon_factory(rcds_max_evals=200)
     before = ca.setpoints()
@@ -228,9 +249,8 @@ def test_sigkill_mid_run_then_restart_finds_run_and_restores(daemon_factory, ca,
     while "restored" not in ca.tuner("MSG"):
         assert time.monotonic() < deadline, ca.tuner("MSG")
         time.sleep(0.1)
-    assert np.allclose(ca.setpoints(), before, atol=1e-9)
+    np.testing.assert_array_equal(ca.setpoints(), before)  # bit for bit
     assert unfinished_runs(tmp_path / "runs") == []
-
 
 
 def test_sigterm_mid_run_applies_the_abort_setting_and_exits_0(daemon_factory, ca, tmp_path):
@@ -260,3 +280,88 @@ def test_a_second_signal_exits_at_once_leaving_the_run_for_restore(daemon_factor
     [run] = list_runs(tmp_path / "runs")
     assert run.state == "UNFINISHED"
     assert "second signal (SIGTERM)" in daemon.log.read_text()
+
+
+#: IOC kills per run, spread over one evaluation: each costs an IOC restart (10-45 s on a loaded machine).
+KILLS = {"caproto": 3, "epics": 1}
+
+
+def _wait_next_evaluation(ca, timeout=30.0):
+    """Wait for NEVAL to go up; return its new value and when it was seen [monotonic s]."""
+    n = int(ca.tuner("NEVAL", as_string=False))
+    deadline = time.monotonic() + timeout
+    while (now := int(ca.tuner("NEVAL", as_string=False))) == n:
+        assert time.monotonic() < deadline, ca.tuner("MSG")
+        time.sleep(0.005)
+    return now, time.monotonic()
+
+
+def _heartbeat_counts(ca, period=0.2):
+    first = int(ca.tuner("HEARTBEAT", as_string=False))
+    time.sleep(4 * period)
+    assert int(ca.tuner("HEARTBEAT", as_string=False)) > first, "the daemon's worker stopped beating"
+
+
+@pytest.mark.timeout(600)
+@SERVER
+def test_the_ioc_killed_at_points_of_an_evaluation_pauses_the_run_which_resumes_after_its_restart(
+        daemon_factory, machine_ioc, ca, ioc_server):
+    import concurrent.futures
+
+    kills = KILLS[ioc_server]
+    budget = 6 + 3 * kills
+    daemon_factory(rcds_max_evals=budget, daemon={"watch": {"vbsm_max_age": 3.0, "max_faults": kills}})
+    before = ca.setpoints()
+    ca.put("CMD", "START")
+    ca.wait_evals(1)
+    rng = np.random.default_rng(15)
+    # one kill in each of `kills` equal slices of an evaluation, from just after the previous one was
+    # archived (the next one's setpoint reads and writes come first, then the settle and the VBSM reads)
+    fractions = (np.arange(kills) + rng.uniform(size=kills)) / kills
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:  # restarts the IOC while the test checks the daemon
+        for k, fraction in enumerate(fractions):
+            n0, t0 = _wait_next_evaluation(ca)
+            n1, t1 = _wait_next_evaluation(ca)
+            delay = fraction * (t1 - t0)
+            time.sleep(max(0.0, delay - (time.monotonic() - t1)))
+            machine_ioc.kill()
+            killed = time.monotonic()
+            restart = pool.submit(machine_ioc.restart)
+            ca.wait_state("PAUSED", timeout=15)
+            paused = time.monotonic() - killed
+            fault = ca.wait_msg("FAULT: RUNNING -> PAUSED (")  # MSG follows STATE
+            assert "disconnect" in fault, fault
+            ca.put("CMD", "RESUME")  # the IOC is not back yet: refused, with the count of PVs missing
+            assert "waiting for 86 of 86 PVs to reconnect" in ca.wait_msg("RESUME refused"), ca.tuner("MSG")
+            _heartbeat_counts(ca)
+            beat = int(ca.tuner("HEARTBEAT", as_string=False))
+            restart.result(timeout=120)
+            ready = time.monotonic()
+            assert int(ca.tuner("HEARTBEAT", as_string=False)) > beat, "the worker stopped while the IOC was away"
+            refusals = []
+            while True:
+                ca.put("CMD", "RESUME")
+                deadline = time.monotonic() + 1.0
+                while (state := ca.tuner("STATE")) == "PAUSED" and time.monotonic() < deadline:
+                    time.sleep(0.05)
+                if state != "PAUSED":
+                    break
+                refusals.append(ca.tuner("MSG"))
+                assert "RESUME refused" in refusals[-1] and ("PVs to reconnect" in refusals[-1]
+                                                             or "stale" in refusals[-1]), refusals[-1]
+                assert time.monotonic() - ready < 90, refusals[-1]
+                time.sleep(1.0)
+            accepted = time.monotonic() - ready
+            assert state == "RUNNING", ca.tuner("MSG")
+            print(f"{ioc_server} kill {k + 1}: {delay * 1e3:.0f} ms into evaluation {n1 + 1} (period "
+                  f"{(t1 - t0) * 1e3:.0f} ms); paused after {paused:.2f} s: {fault!r}; IOC ready "
+                  f"{ready - killed:.1f} s after the kill; RESUME accepted {accepted:.1f} s after ready "
+                  f"({len(refusals)} refused)")
+            ca.wait_evals(int(ca.tuner("NEVAL", as_string=False)) + 1)
+            assert int(ca.tuner("FAULTS", as_string=False)) == k + 1
+    ca.wait_state("DONE", timeout=120)
+    run = load_run(ca.tuner("ARCHIVE"))
+    assert run.state == "DONE" and [e["index"] for e in run.evaluations] == list(range(1, budget + 1))
+    ca.put("CMD", "RESTORE")
+    ca.wait_msg("restored")
+    np.testing.assert_array_equal(ca.setpoints(), before)

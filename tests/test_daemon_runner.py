@@ -18,11 +18,11 @@ import epics
 import numpy as np
 import pytest
 
-from tests.fixtures.daemon import SETPOINTS, daemon_config, reset_setpoints
+from tests.fixtures.daemon import SETPOINTS, daemon_config, machine_pvs, reset_setpoints
 from tests.fixtures.ioc import spare_config, start_ioc, stop_ioc_process
 from tuner.daemon.core import Command, State
 from tuner.daemon.journal import list_runs, load_run
-from tuner.daemon.machine import Machine, corrector_names
+from tuner.daemon.machine import Machine, PutBatch, corrector_names
 from tuner.daemon.runner import Runner
 from tuner.daemon.settings import daemon_settings
 
@@ -127,7 +127,7 @@ def _fail_setpoint_reads(w, monkeypatch):
         raise epics.ca.ChannelAccessGetFailure("Get failed; status code: 192", chid=0, status=192)
 
     monkeypatch.setattr(epics.ca, "get_complete", get_complete)  # as during a virtual-circuit disconnect
-    return "ChannelAccessGetFailure"
+    return "cannot read the setpoints: disconnected from the IOC mid-call (ChannelAccessGetFailure"
 
 
 def _bpm_raises_severity(w, monkeypatch):
@@ -141,8 +141,18 @@ def _bpm_reads_nan(w, monkeypatch):
     return "BPM reading is not finite: CESR:UND:BPM:2:Y"
 
 
-@pytest.mark.parametrize("breaker", [_fail_setpoint_reads, _bpm_raises_severity, _bpm_reads_nan])
-def test_a_failing_read_pauses_the_run_and_abort_restores(worker, breaker):
+def _puts_cut_by_a_disconnect(w, monkeypatch):
+    def put(batch, values, timeout):
+        batch.status = [192] * len(batch.chids)  # libca completes a put its circuit lost with ECA_DISCONN
+        return True
+
+    monkeypatch.setattr(PutBatch, "put", put)
+    return "81 setpoint write(s) lost: disconnected from the IOC before they completed"
+
+
+@pytest.mark.parametrize("breaker", [_fail_setpoint_reads, _bpm_raises_severity, _bpm_reads_nan,
+                                     _puts_cut_by_a_disconnect])
+def test_a_failing_read_or_write_pauses_the_run_and_abort_restores(worker, breaker):
     w = worker(run={"rcds_max_evals": 200})
     before = setpoints()
     w.command("START")
@@ -231,21 +241,44 @@ def test_start_is_refused_when_the_knob_box_cannot_fit_the_limits(worker, ioc_in
 
 
 # -- item 5: RESUME checks the fault's cause first -------------------------------------------
-def test_resume_is_refused_while_pvs_are_disconnected(worker):
+def test_resume_is_refused_while_pvs_are_disconnected_and_searches_them_afresh(worker):
     w = worker(run={"rcds_max_evals": 200})
     w.command("START")
     w.wait_evals(2)
     bpm = w.machine._pvs["CESR:UND:BPM:3:Y"]
-    bpm.connected = False  # as pyepics marks a channel whose server went away
+    bpm.connected = False  # as pyepics marks a channel whose server went away (and libca has not found again)
     w.wait_state(State.PAUSED)
     assert "CESR:UND:BPM:3:Y" in w["MSG"] and "disconnected" in w["MSG"]
     w.command("RESUME")
-    assert "waiting for 1 of 86 PVs to reconnect: CESR:UND:BPM:3:Y" in w.wait_message("RESUME refused")
+    assert ("waiting for 1 of 86 PVs to reconnect: CESR:UND:BPM:3:Y; searching for them again"
+            in w.wait_message("RESUME refused"))
     assert w["STATE"] == State.PAUSED and w["FAULTS"] == 1
-    bpm.connected = True
+    # the refusal made the channel anew: it connects to the IOC, which is there, and RESUME is accepted
+    w.wait(lambda: w.machine._pvs["CESR:UND:BPM:3:Y"].connected, "the BPM channel made anew")
     n = w["NEVAL"]
     w.command("RESUME")
     w.wait_evals(n + 1)
+    assert w["FAULTS"] == 1
+    w.command("ABORT")
+    w.wait_state(State.IDLE)
+
+
+def test_a_channel_pyepics_typed_while_unconnected_is_searched_afresh(worker):
+    w = worker(run={"rcds_max_evals": 200})
+    w.command("START")
+    w.wait_evals(2)
+    # As pyepics leaves a PV whose connection callback ran while libca saw the channel unconnected (seen on
+    # the epics server): field type -1 promoted to TIME_ gives 13, and every get of it fails.
+    w.machine._pvs["CESR:UND:BPM:3:Y"].ftype = 13
+    w.wait_state(State.PAUSED)
+    assert "CESR:UND:BPM:3:Y" in w["MSG"]  # its read failed, or the check before the next evaluation
+    w.command("RESUME")
+    assert ("waiting for 1 of 86 PVs to reconnect: CESR:UND:BPM:3:Y; searching for them again"
+            in w.wait_message("RESUME refused"))
+    w.wait(lambda: not w.machine.disconnected(), "the BPM channel made anew")
+    n = w["NEVAL"]
+    w.command("RESUME")
+    w.wait_evals(n + 2)
     assert w["FAULTS"] == 1
     w.command("ABORT")
     w.wait_state(State.IDLE)
@@ -310,16 +343,9 @@ def test_restore_and_apply_best_with_nothing_to_do_are_refused(worker):
 
 
 # -- item 13: a daemon started before its machine waits for it -------------------------------
-def _machine(prefix: str) -> dict:
-    """``daemon.machine`` with the machine's PV names under ``prefix`` instead of ``CESR:``."""
-    machine = {key: value.replace("CESR:", prefix) for key, value in
-               daemon_settings(None)["machine"].items() if isinstance(value, str)}
-    return {**machine, "undulator_bpms": [f"{prefix}UND:BPM:{n}:Y" for n in (1, 2, 3)]}
-
-
 def test_a_worker_started_before_its_ioc_waits_then_becomes_ready(worker, ioc_ports, tmp_path):
     prefix = "LATE:"  # served by no other IOC of the suite
-    w = worker(wait_ready=False, machine={**_machine(prefix), "connect_timeout": 1.0})
+    w = worker(wait_ready=False, machine={**machine_pvs(prefix), "connect_timeout": 1.0})
     assert "waiting for 86 of 86 PVs to connect" in w.wait_message("waiting for")
     w.command("START")
     assert "waiting for 86 of 86 PVs to connect" in w.wait_message("START refused")
@@ -368,7 +394,7 @@ def test_a_setpoint_the_epics_ioc_clamps_is_a_fault_naming_it(worker, ioc_ports,
     ioc = start_ioc(port=ioc_ports["spare"], config=spare_config(prefix), tmp_dir=tmp_path, server="epics",
                     rate=50)
     try:
-        w = worker(machine=_machine(prefix), run={"rcds_max_evals": 200})
+        w = worker(machine=machine_pvs(prefix), run={"rcds_max_evals": 200})
         w.command("START")
         w.wait_evals(1)
         start = load_run(w["ARCHIVE"]).start["initial"][0]
@@ -405,7 +431,7 @@ def test_a_write_refused_by_access_security_is_a_fault_naming_the_pv(worker, ioc
     ioc = start_ioc(port=ioc_ports["spare"], config=spare_config(prefix), tmp_dir=tmp_path, rate=50,
                     extra_args=("--access", str(acf)))
     try:
-        w = worker(machine=_machine(prefix))
+        w = worker(machine=machine_pvs(prefix))
         w.command("START")
         w.wait_state(State.PAUSED)
         assert f"no write access (access security) to 81 setpoint PV(s): {prefix}VKICK:01:SP" in w["MSG"]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ctypes
 import itertools
+import math
 import threading
 import time
 from collections.abc import Mapping, Sequence
@@ -32,6 +33,12 @@ _CA_ERRORS = (epics.ca.ChannelAccessException, epics.ca.ChannelAccessGetFailure,
 #: EPICS alarm severities, by the value Channel Access carries.
 SEVERITIES = ("NO_ALARM", "MINOR", "MAJOR", "INVALID")
 
+#: The Channel Access status of a get or put its virtual circuit lost (the IOC went away mid-call).
+ECA_DISCONN = 192
+
+#: The least time between two fresh searches for one disconnected PV (:meth:`Machine.search_again`) [s].
+SEARCH_AGAIN_AFTER = 1.0
+
 
 class Interrupted(RuntimeError):
     """A wait was cut short because an operator command needs attention."""
@@ -49,6 +56,14 @@ def corrector_names(machine: Mapping[str, Any]) -> list[str]:
     kicks = [machine["kicker_name"].format(n=n) for n in range(1, machine["kicker_count"] + 1)]
     skews = [machine["skew_name"].format(n=n) for n in range(1, machine["skew_count"] + 1)]
     return kicks + skews
+
+
+def ca_failure(exc: Exception) -> str:
+    """A pyepics exception in words for MSG: a call cut short by a lost connection is named as such."""
+    text = f"{type(exc).__name__}: {exc}"
+    if getattr(exc, "status", None) == ECA_DISCONN:
+        return f"disconnected from the IOC mid-call ({text})"
+    return text
 
 
 def name_list(names: Sequence[str], shown: int = 4) -> str:
@@ -135,6 +150,18 @@ def _on_put_complete(args: Any) -> None:
             batch._completed(round_, index, int(args.status))
 
 
+def _usable(pv: epics.PV) -> bool:
+    """Whether ``pv`` is connected with its channel's type.
+
+    pyepics takes a channel's request type in its connection callback; one that ran while libca
+    saw the channel unconnected (field type -1) leaves the PV asking for type 13 instead of a
+    TIME_ type, and every get fails ("unknown type: 13") until the channel is made anew.
+    """
+    if not pv.connected:
+        return False
+    return pv.ftype == epics.ca.promote_type(pv.chid, use_time=pv.form == "time", use_ctrl=pv.form == "ctrl")
+
+
 class Machine:
     """Channel Access access to correctors, VBSM, undulator BPMs and beam current.
 
@@ -154,6 +181,7 @@ class Machine:
         self._vbsm_alarm = SEVERITIES.index(watch["vbsm_alarm"])
         self._vbsm_cond = threading.Condition()
         self._pvs: dict[str, epics.PV] = {}
+        self._searched: dict[str, float] = {}  # when each PV was last searched afresh [monotonic s]
 
     @property
     def tolerance(self) -> np.ndarray:
@@ -171,10 +199,32 @@ class Machine:
     def connect(self) -> None:
         """Create the channels; they connect in the background (see :meth:`disconnected`)."""
         epics.ca.use_initial_context()
-        for name in [*self.setpoint_pvs, *self.cfg["undulator_bpms"]]:
-            self._pvs[name] = epics.PV(name, auto_monitor=False)
-        self._pvs[self.cfg["vbsm"]] = epics.PV(self.cfg["vbsm"], callback=self._on_vbsm, auto_monitor=True)
-        self._pvs[self.cfg["beam_current"]] = epics.PV(self.cfg["beam_current"], auto_monitor=True)
+        for name in [*self.setpoint_pvs, *self.cfg["undulator_bpms"], self.cfg["vbsm"], self.cfg["beam_current"]]:
+            self._pvs[name] = self._channel(name)
+
+    def _channel(self, name: str) -> epics.PV:
+        if name == self.cfg["vbsm"]:
+            return epics.PV(name, callback=self._on_vbsm, auto_monitor=True)
+        return epics.PV(name, auto_monitor=name == self.cfg["beam_current"])
+
+    def search_again(self) -> int:
+        """Search afresh for the PVs disconnected now; return how many were.
+
+        libca searches for a lost channel by itself, but with a back-off that grows while its IOC
+        is away: without a caRepeater relaying the restarted IOC's beacons it finds the IOC tens
+        of seconds late, a few channels at a time.  A channel made anew is searched at once.  A PV
+        searched afresh less than :data:`SEARCH_AGAIN_AFTER` s ago is left to that search.
+        """
+        now = time.monotonic()
+        names = [name for name in self.disconnected()
+                 if now - self._searched.get(name, -math.inf) >= SEARCH_AGAIN_AFTER]
+        for name in names:
+            old = self._pvs[name]
+            old.disconnect()
+            epics.ca.clear_channel(old.chid)  # else pyepics hands the same lost channel back
+            self._pvs[name] = self._channel(name)
+            self._searched[name] = now
+        return len(names)
 
     @property
     def n_pvs(self) -> int:
@@ -182,10 +232,11 @@ class Machine:
         return len(self._pvs)
 
     def disconnected(self) -> list[str]:
-        """Names of the PVs not connected right now (all of them before :meth:`connect`)."""
+        """Names of the PVs not usable right now (all of them before :meth:`connect`): not connected, or
+        connected with a wrong type (see :func:`_usable`)."""
         if not self._pvs:
             return [*self.setpoint_pvs, *self.cfg["undulator_bpms"], self.cfg["vbsm"], self.cfg["beam_current"]]
-        return [name for name, pv in self._pvs.items() if not pv.connected]
+        return [name for name, pv in self._pvs.items() if not _usable(pv)]
 
     def close(self) -> None:
         """Disconnect all PVs."""
@@ -206,7 +257,7 @@ class Machine:
                 epics.ca.get(chid, ftype=dbr.DOUBLE, wait=False)
             values = [epics.ca.get_complete(chid, ftype=dbr.DOUBLE, timeout=timeout) for chid in chids]
         except _CA_ERRORS as exc:
-            raise MachineFault(f"cannot read the setpoints: {type(exc).__name__}: {exc}") from exc
+            raise MachineFault(f"cannot read the setpoints: {ca_failure(exc)}") from exc
         missing = [name for name, value in zip(self.setpoint_pvs, values, strict=True) if value is None]
         if missing:
             raise MachineFault(f"cannot read {name_list(missing)}: disconnected or timed out")
@@ -307,9 +358,16 @@ class Machine:
             raise MachineFault(f"no write access (access security) to {len(denied)} setpoint PV(s): "
                                f"{name_list(denied)}")
         batch = PutBatch([pv.chid for pv in pvs])
-        if not batch.put(values, self.cfg["write_timeout"]):
+        confirmed = batch.put(values, self.cfg["write_timeout"])
+        lost = [pvs[i].pvname for i in batch.failed() if batch.status[i] == ECA_DISCONN]
+        if lost:  # a lost connection is the cause to name, whatever else the batch shows
+            raise MachineFault(f"{len(lost)} setpoint write(s) lost: disconnected from the IOC before they "
+                               f"completed: {name_list(lost)}")
+        if not confirmed:
             late = [pvs[i].pvname for i in batch.late()]
-            raise MachineFault(f"setpoint writes not confirmed within {self.cfg['write_timeout']} s: {name_list(late)}")
+            gone = sum(not pvs[i].connected for i in batch.late())
+            raise MachineFault(f"setpoint writes not confirmed within {self.cfg['write_timeout']} s: {name_list(late)}"
+                               + (f" ({gone} of them disconnected)" if gone else ""))
         refused = [pvs[i].pvname for i in batch.failed()]
         if refused:
             raise MachineFault(f"the server refused {len(refused)} setpoint write(s): {name_list(refused)}")
@@ -334,7 +392,7 @@ class Machine:
         try:
             value = pv.get(use_monitor=False, timeout=self.cfg["connect_timeout"])
         except _CA_ERRORS as exc:
-            raise MachineFault(f"cannot read {name}: {type(exc).__name__}: {exc}") from exc
+            raise MachineFault(f"cannot read {name}: {ca_failure(exc)}") from exc
         if value is None:
             raise MachineFault(f"cannot read {name}: disconnected or timed out")
         return float(value)

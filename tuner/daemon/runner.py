@@ -311,8 +311,9 @@ class Runner:
         lost = self.machine.disconnected()
         if lost:
             again = "reconnect" if self.ready else "connect"
+            searching = "; searching for them again" if self.machine.search_again() else ""
             raise Refused(f"{name} refused: waiting for {len(lost)} of {self.machine.n_pvs} PVs to {again}: "
-                          f"{name_list(lost)}")
+                          f"{name_list(lost)}{searching}")
         if event is Event.RESTORE and self.recovered is None and self.initial is None:
             raise Refused("RESTORE refused: nothing to restore (no run since start-up, no unfinished run)")
         if event is Event.APPLY_BEST and self.best_setpoints is None and (
