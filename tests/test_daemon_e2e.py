@@ -18,8 +18,11 @@ from tuner.daemon.journal import list_runs, load_run, unfinished_runs
 
 pytestmark = pytest.mark.timeout(300)
 
-#: Runs a test against the machine on each iocsim server.
-SERVER = pytest.mark.parametrize("ioc_server", SERVERS)
+#: Runs a test against the machine on each iocsim server; under ``--dist loadgroup`` (``make test``) the
+#: epics cases share one xdist worker, so one epics IOC serves them all.
+SERVER = pytest.mark.parametrize("ioc_server", [
+    pytest.param(server, marks=[pytest.mark.xdist_group("epics-machine")] if server == "epics" else [])
+    for server in SERVERS])
 
 
 @pytest.fixture
@@ -186,7 +189,8 @@ def test_apply_best_after_pause(daemon_factory, ca):
 
 
 @pytest.mark.parametrize("ioc_server, fault, words", [
-    ("caproto", "BEAM_LOSS", "beam lost"), ("caproto", "VBSM_STALE", "stale"), ("epics", "BEAM_LOSS", "beam lost"),
+    ("caproto", "BEAM_LOSS", "beam lost"), ("caproto", "VBSM_STALE", "stale"),
+    pytest.param("epics", "BEAM_LOSS", "beam lost", marks=pytest.mark.xdist_group("epics-machine")),
 ])
 def test_injected_fault_pauses_until_resumed(daemon_factory, ca, fault, words):
     daemon_factory(rcds_max_evals=200)
@@ -302,6 +306,19 @@ def _heartbeat_counts(ca, period=0.2):
     assert int(ca.tuner("HEARTBEAT", as_string=False)) > first, "the daemon's worker stopped beating"
 
 
+def _while_the_ioc_is_away(ca, killed):
+    """The run pauses naming the disconnect, RESUME is refused, the worker beats; return (seconds from
+    the kill to PAUSED, the fault's MSG, the heartbeat count)."""
+    ca.wait_state("PAUSED", timeout=15)
+    paused = time.monotonic() - killed
+    fault = ca.wait_msg("FAULT: RUNNING -> PAUSED (")  # MSG follows STATE
+    assert "disconnect" in fault, fault
+    ca.put("CMD", "RESUME")  # the IOC is not back yet: refused, with the count of PVs missing
+    assert "waiting for 86 of 86 PVs to reconnect" in ca.wait_msg("RESUME refused"), ca.tuner("MSG")
+    _heartbeat_counts(ca)
+    return paused, fault, int(ca.tuner("HEARTBEAT", as_string=False))
+
+
 @pytest.mark.timeout(600)
 @SERVER
 def test_the_ioc_killed_at_points_of_an_evaluation_pauses_the_run_which_resumes_after_its_restart(
@@ -318,24 +335,19 @@ def test_the_ioc_killed_at_points_of_an_evaluation_pauses_the_run_which_resumes_
     # one kill in each of `kills` equal slices of an evaluation, from just after the previous one was
     # archived (the next one's setpoint reads and writes come first, then the settle and the VBSM reads)
     fractions = (np.arange(kills) + rng.uniform(size=kills)) / kills
-    with concurrent.futures.ThreadPoolExecutor(1) as pool:  # restarts the IOC while the test checks the daemon
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:  # starts the IOC while the test checks the daemon
         for k, fraction in enumerate(fractions):
-            n0, t0 = _wait_next_evaluation(ca)
+            _, t0 = _wait_next_evaluation(ca)
             n1, t1 = _wait_next_evaluation(ca)
             delay = fraction * (t1 - t0)
             time.sleep(max(0.0, delay - (time.monotonic() - t1)))
             machine_ioc.kill()
             killed = time.monotonic()
-            restart = pool.submit(machine_ioc.restart)
-            ca.wait_state("PAUSED", timeout=15)
-            paused = time.monotonic() - killed
-            fault = ca.wait_msg("FAULT: RUNNING -> PAUSED (")  # MSG follows STATE
-            assert "disconnect" in fault, fault
-            ca.put("CMD", "RESUME")  # the IOC is not back yet: refused, with the count of PVs missing
-            assert "waiting for 86 of 86 PVs to reconnect" in ca.wait_msg("RESUME refused"), ca.tuner("MSG")
-            _heartbeat_counts(ca)
-            beat = int(ca.tuner("HEARTBEAT", as_string=False))
-            restart.result(timeout=120)
+            restart = pool.submit(machine_ioc.start_again)
+            try:
+                paused, fault, beat = _while_the_ioc_is_away(ca, killed)
+            finally:
+                machine_ioc.adopt(restart.result(timeout=120))
             ready = time.monotonic()
             assert int(ca.tuner("HEARTBEAT", as_string=False)) > beat, "the worker stopped while the IOC was away"
             refusals = []

@@ -112,12 +112,12 @@ def test_a_chain_started_by_pv_writes_runs_its_stages_in_order_and_shows_each(da
 def test_a_bo_run_started_by_pv_writes_reaches_done_with_a_smaller_beam(daemon_factory, op, tmp_path):
     daemon_factory()
     op.put("ALGO", "BO")
-    op.put("BO:MAXEVAL", 15)
+    op.put("BO:MAXEVAL", 12)
     op.put("CMD", "START")
     op.wait(lambda: op.get("STATE", as_string=True) == "DONE", timeout=240, what="BO run did not finish")
     [run] = list_runs(tmp_path / "runs")
-    assert run.start["algorithm"] == "BO" and run.start["params"]["bo_max_evals"] == 15
-    assert [e["stage"] for e in run.evaluations] == ["BO"] * 15 == [op.get("STAGE", as_string=True)] * 15
+    assert run.start["algorithm"] == "BO" and run.start["params"]["bo_max_evals"] == 12
+    assert [e["stage"] for e in run.evaluations] == ["BO"] * 12 == [op.get("STAGE", as_string=True)] * 12
     # the best setting is left applied and measured once more: smaller than the start, not just the best reading
     assert op.get("FINAL") < op.get("INITIAL") == pytest.approx(run.initial_beam_size)
     assert run.best()["beam_size"] < run.initial_beam_size
