@@ -12,16 +12,17 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from faults.kinds import DAEMON_KINDS, WATCHED, Fault, changed_indices
+from faults.kinds import DAEMON_KINDS, SIGTERM_EXIT, WATCHED, Fault, changed_indices
 from faults.operator import Operator
 from faults.stack import CORRECTORS, ROOT, SETPOINTS, Stack, limits_of
-from tuner.daemon.journal import load_run, unfinished_runs
+from tuner.daemon.journal import SUFFIX, load_run, unfinished_runs
 
 SIM = "CESR:SIM:"
 #: Longest wait for the daemon to react to a fault, for a command to take effect, for a run to end [s].
@@ -180,8 +181,8 @@ class Judge:
         reset_machine(stack, op, self.initial)
         offset = audit_offset(stack)
         ctx.require(op.put(op.prefix + "ALGO", algorithm), "TUNER:ALGO")
-        start_run(op)
-        ctx.archive = Path(op.tuner("ARCHIVE", as_string=True))
+        # The archive by its run id (TUNER:ARCHIVE, a long string, has been read cut to an earlier value's length).
+        ctx.archive = stack.data_dir / f"{start_run(op)}{SUFFIX}"
         n_plan = int(op.tuner("NPLAN"))
         at = int(self.rng.integers(1, max(2, n_plan - 3)))
         record["spurious_pauses"] = self._wait_for_eval(at)
@@ -194,6 +195,8 @@ class Judge:
         else:
             self._after_machine_fault(fault, ctx, record)
         record["writes_outside_limits"] = writes_outside_limits(stack, offset)
+        if op.state() in ENDED:  # the run has ended: its end record is written as the state is published
+            op.wait(lambda: _finished(ctx.archive), SETTLE)
         ok, note = check_archive(ctx.archive, self.initial, n_before)
         record.update(archive_ok=ok, archive=note)
         alive = stack.daemon.alive() and op.heartbeat_advances()
@@ -239,27 +242,50 @@ class Judge:
         if record["restored_exact"] < record["restores"]:
             record["restore_diff"] = self.last_diff  # (PV, held, initial) of the first setpoints not restored
 
-    def _resume(self, attempts: int = 8, period: float = 3.0) -> bool:
-        """RESUME as operators.md says: while the cause persists it is refused with the reason in MSG
-        (a reconnecting IOC takes 10-15 s), so try again; True once accepted.  A refusal whose MSG
-        names no cause ends the attempts."""
+    def _retried(self, name: str, took: Callable[[float], bool], attempts: int = 20, period: float = 3.0) -> bool:
+        """Write command ``name`` as operators.md says: while its cause persists (PVs reconnecting, some
+        10-15 s after an IOC restart, longer on a loaded machine) it is refused with the reason in MSG, so
+        try again; True once ``took`` (given the time of MSG before the write) says the daemon took it.  The daemon refuses either the write itself
+        or, once its worker has checked the machine, in MSG alone ("RESUME refused: waiting for K of N PVs
+        to reconnect"); both count as refused.  A refusal whose MSG names no cause ends the attempts."""
         op = self.op
         for _ in range(attempts):
             _, stamp = op.msg_stamped()
-            if op.command("RESUME"):
-                return True
+            if op.command(name):
+                outcome = op.wait(lambda: "took" if took(stamp) else self._refused(name, stamp), SETTLE)
+                if outcome != "refused":
+                    return outcome == "took"
             text, new_stamp = op.msg_stamped()
             if new_stamp == stamp or "refused" not in text:
                 return False
             time.sleep(period)
         return False
 
+    def _refused(self, name: str, stamp: float) -> str | None:
+        text, new_stamp = self.op.msg_stamped()
+        return "refused" if new_stamp != stamp and f"{name} refused" in text else None
+
+    def _resume(self) -> bool:
+        return self._retried("RESUME", lambda _: self.op.state() in ("RUNNING", "DONE"))
+
+    def _restore(self) -> bool:
+        """RESTORE, retried while refused; True once the daemon says it took it (the moves may go on)."""
+        def took(stamp: float) -> bool:
+            text, new_stamp = self.op.msg_stamped()
+            return new_stamp != stamp and ("RESTORE:" in text or "restored" in text)
+        return self._retried("RESTORE", took)
+
     def _next(self, choice: str, state: str | None) -> tuple[bool, int, int]:
         """Write ``choice`` in ``state``; (did what the docs say, restores asked, restores exact)."""
         op = self.op
         if not op.heartbeat_advances():  # the worker is gone: a command would be queued for nobody
             return False, 1, 0
-        accepted = self._resume() if choice == "RESUME" else op.command(choice)
+        if choice == "RESUME":
+            accepted = self._resume()
+        elif choice == "ABORT":
+            accepted = self._retried("ABORT", lambda _: op.state() in ("ABORTING", "IDLE", "FAULT"))
+        else:
+            accepted = self._restore()
         if choice == "RESUME":
             ok = accepted and bool(op.wait_state(("RUNNING", "DONE"), SETTLE))
             end = op.wait_state(ENDED + ("PAUSED",), FINISH)
@@ -295,7 +321,7 @@ class Judge:
             closed = _finished(ctx.archive)
             record.update(restored_on_stop=restored_on_stop, archive_closed_on_stop=closed)
             if code is None:
-                ctx.notes.append("the daemon did not exit within 20 s of SIGTERM")
+                ctx.notes.append(f"the daemon did not exit within {SIGTERM_EXIT:g} s of SIGTERM")
         fault.clear(ctx)  # restarts the daemon
         op.wait(lambda: op.state() is not None, SETTLE)
         record.update(state_reached=op.state(), msg=op.msg())
@@ -332,7 +358,7 @@ class Judge:
             exact = bool(op.wait(self.restored, RESTORE_WAIT))
             record.update(next_ok=bool(ok), restores=1, restored_exact=int(exact))
             return
-        accepted = op.command("RESTORE")
+        accepted = self._restore()
         exact = accepted and bool(op.wait(self.restored, RESTORE_WAIT))
         ok = exact and (not unfinished or bool(op.wait(lambda: _finished(ctx.archive), SETTLE)))
         if fault.kind == "daemon_sigterm":

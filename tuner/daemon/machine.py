@@ -30,6 +30,26 @@ class MachineFault(RuntimeError):
 #: What pyepics raises when a Channel Access call fails (a disconnect mid-call, a bad status).
 _CA_ERRORS = (epics.ca.ChannelAccessException, epics.ca.ChannelAccessGetFailure, epics.ca.CASeverityException)
 
+def _ask_afresh(chids: Sequence[int]) -> None:
+    """Drop pyepics' "get pending" marks of ``chids`` so that the next get sends a request.
+
+    pyepics marks a get pending before libca takes the request and sends no new request while the
+    mark stands.  When libca refuses the request (the channel's circuit went down that moment:
+    ECA_DISCONN), the mark is never cleared, and every later read of that channel waits out its
+    timeout, for good: after an IOC restart the daemon could not read a setpoint again.  Reads here
+    run on one thread and wait for their replies, so a mark met before a read is such a leftover
+    (or a reply that timed out, which is asked again).
+    """
+    for chid in chids:
+        entry = epics.ca.get_cache(epics.ca.name(chid))
+        if entry is None:
+            continue
+        with entry.lock:
+            for ftype, (last,) in list(entry.get_results.items()):
+                if last is epics.ca.GET_PENDING:
+                    entry.get_results[ftype] = [None]
+
+
 #: EPICS alarm severities, by the value Channel Access carries.
 SEVERITIES = ("NO_ALARM", "MINOR", "MAJOR", "INVALID")
 
@@ -150,18 +170,6 @@ def _on_put_complete(args: Any) -> None:
             batch._completed(round_, index, int(args.status))
 
 
-def _usable(pv: epics.PV) -> bool:
-    """Whether ``pv`` is connected with its channel's type.
-
-    pyepics takes a channel's request type in its connection callback; one that ran while libca
-    saw the channel unconnected (field type -1) leaves the PV asking for type 13 instead of a
-    TIME_ type, and every get fails ("unknown type: 13") until the channel is made anew.
-    """
-    if not pv.connected:
-        return False
-    return pv.ftype == epics.ca.promote_type(pv.chid, use_time=pv.form == "time", use_ctrl=pv.form == "ctrl")
-
-
 class Machine:
     """Channel Access access to correctors, VBSM, undulator BPMs and beam current.
 
@@ -232,11 +240,10 @@ class Machine:
         return len(self._pvs)
 
     def disconnected(self) -> list[str]:
-        """Names of the PVs not usable right now (all of them before :meth:`connect`): not connected, or
-        connected with a wrong type (see :func:`_usable`)."""
+        """Names of the PVs not connected right now (all of them before :meth:`connect`)."""
         if not self._pvs:
             return [*self.setpoint_pvs, *self.cfg["undulator_bpms"], self.cfg["vbsm"], self.cfg["beam_current"]]
-        return [name for name, pv in self._pvs.items() if not _usable(pv)]
+        return [name for name, pv in self._pvs.items() if not pv.connected]
 
     def close(self) -> None:
         """Disconnect all PVs."""
@@ -252,6 +259,7 @@ class Machine:
         """
         chids = [self._pvs[name].chid for name in self.setpoint_pvs]
         timeout = self.cfg["connect_timeout"]
+        _ask_afresh(chids)
         try:
             for chid in chids:
                 epics.ca.get(chid, ftype=dbr.DOUBLE, wait=False)
@@ -324,6 +332,7 @@ class Machine:
         """Each setpoint's control limits as its IOC serves them (DRVL/DRVH of an ao record) [PV units];
         NaN where the IOC publishes none (both 0)."""
         low, high = [], []
+        _ask_afresh([self._pvs[name].chid for name in self.setpoint_pvs])
         for name in self.setpoint_pvs:
             try:
                 ctrl = self._pvs[name].get_ctrlvars(timeout=self.cfg["connect_timeout"]) or {}
@@ -389,6 +398,7 @@ class Machine:
     # -- internals -------------------------------------------------------------
     def _get(self, name: str) -> float:
         pv = self._pvs[name]
+        _ask_afresh([pv.chid])
         try:
             value = pv.get(use_monitor=False, timeout=self.cfg["connect_timeout"])
         except _CA_ERRORS as exc:
