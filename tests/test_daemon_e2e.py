@@ -308,7 +308,7 @@ def _heartbeat_counts(ca, period=0.2):
 
 def _while_the_ioc_is_away(ca, killed):
     """The run pauses naming the disconnect, RESUME is refused, the worker beats; return (seconds from
-    the kill to PAUSED, the fault's MSG, the heartbeat count)."""
+    the kill to PAUSED, the fault's MSG)."""
     ca.wait_state("PAUSED", timeout=15)
     paused = time.monotonic() - killed
     fault = ca.wait_msg("FAULT: RUNNING -> PAUSED (")  # MSG follows STATE
@@ -316,7 +316,7 @@ def _while_the_ioc_is_away(ca, killed):
     ca.put("CMD", "RESUME")  # the IOC is not back yet: refused, with the count of PVs missing
     assert "waiting for 86 of 86 PVs to reconnect" in ca.wait_msg("RESUME refused"), ca.tuner("MSG")
     _heartbeat_counts(ca)
-    return paused, fault, int(ca.tuner("HEARTBEAT", as_string=False))
+    return paused, fault
 
 
 @pytest.mark.timeout(600)
@@ -345,11 +345,11 @@ def test_the_ioc_killed_at_points_of_an_evaluation_pauses_the_run_which_resumes_
             killed = time.monotonic()
             restart = pool.submit(machine_ioc.start_again)
             try:
-                paused, fault, beat = _while_the_ioc_is_away(ca, killed)
+                paused, fault = _while_the_ioc_is_away(ca, killed)
             finally:
                 machine_ioc.adopt(restart.result(timeout=120))
             ready = time.monotonic()
-            assert int(ca.tuner("HEARTBEAT", as_string=False)) > beat, "the worker stopped while the IOC was away"
+            _heartbeat_counts(ca)  # still beating once the IOC is back
             refusals = []
             while True:
                 ca.put("CMD", "RESUME")
