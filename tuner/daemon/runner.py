@@ -319,8 +319,9 @@ class Runner:
         lost = self.machine.disconnected()
         if lost:
             again = "reconnect" if self.ready else "connect"
+            searching = "; searching for them again" if self.machine.search_again() else ""
             raise Refused(f"{name} refused: waiting for {len(lost)} of {self.machine.n_pvs} PVs to {again}: "
-                          f"{name_list(lost)}")
+                          f"{name_list(lost)}{searching}")
         if event is Event.RESTORE and self.recovered is None and self.initial is None:
             raise Refused("RESTORE refused: nothing to restore (no run since start-up, no unfinished run)")
         if event is Event.APPLY_BEST and self.best_setpoints is None and (
@@ -347,8 +348,9 @@ class Runner:
             return
         lost = [name for name in self.machine.disconnected() if name in self.machine.setpoint_pvs]
         if lost:
+            searching = "; searching for them again" if self.machine.search_again() else ""
             raise Refused(f"ABORT refused: waiting for {len(lost)} of {len(self.machine.setpoint_pvs)} setpoint PVs "
-                          f"to reconnect to write the abort setting ({mode}): {name_list(lost)}")
+                          f"to reconnect to write the abort setting ({mode}): {name_list(lost)}{searching}")
 
     def _prepare_start(self, params: Mapping[str, Any]) -> Prepared:
         if self.recovered is not None:
