@@ -73,12 +73,14 @@ def test_percent_only_rises_while_ga_re_measurements_are_added(daemon_factory, o
 
 def test_settings_above_the_beam_size_guard_are_told_lost_and_the_run_goes_back_to_its_best(daemon_factory, op,
                                                                                             tmp_path):
-    daemon_factory(ga_population=4, ga_generations=2, ga_resample=0, ga_bound=8.0, max_size_ratio=1.3)
+    # The run's seed comes from the clock: a guard of 1.1 and 6 x 2 settings at bound 8 make a setting
+    # above it near certain, where 1.3 and 4 x 2 once had none.
+    daemon_factory(ga_population=6, ga_generations=2, ga_resample=0, ga_bound=8.0, max_size_ratio=1.1)
     op.put("ALGO", "GA")
     op.put("CMD", "START")
     op.wait(lambda: op.get("STATE", as_string=True) == "DONE", timeout=240, what="GA run did not finish")
     [run] = list_runs(tmp_path / "runs")
-    limit = 1.3 * run.initial_beam_size
+    limit = 1.1 * run.initial_beam_size
     guarded = [e for e in run.evaluations if e["guarded"]]
     assert guarded, "no setting exceeded the guard: the check would be void"
     assert all(e["beam_size"] > limit and e["objectives"] == [math.inf, math.inf] for e in guarded)

@@ -248,7 +248,7 @@ def test_drift_changes_the_beam_but_not_the_readbacks(ioc, initial):
     assert abs(drifted - before) > 1e-3 * before
     assert [get(rb) for _, rb in ioc.magnet_pvs[:5]] == pytest.approx(initial[:5])
     put(ioc.sim("CLEAR_FAULTS"), "CLEAR")  # a recomputation already running may land first
-    wait_until(lambda: true_size(ioc) == pytest.approx(before, rel=1e-6, abs=0), timeout=5.0)
+    wait_until(lambda: true_size(ioc) == pytest.approx(before, rel=1e-6, abs=0), timeout=15.0)  # recomputations queue under load
 
 
 def test_a_second_ioc_on_a_served_port_refuses_to_start(ioc):

@@ -205,8 +205,13 @@ class Machine:
         )
 
     def connect(self) -> None:
-        """Create the channels; they connect in the background (see :meth:`disconnected`)."""
-        epics.ca.use_initial_context()
+        """Create the channels; they connect in the background (see :meth:`disconnected`).
+
+        A thread without a CA context (the daemon's worker) joins the one libca was initialised
+        with; a thread that already has one keeps it (libca refuses a second with ECA_ISATTACHED).
+        """
+        if not epics.ca.current_context():
+            epics.ca.use_initial_context()
         for name in [*self.setpoint_pvs, *self.cfg["undulator_bpms"], self.cfg["vbsm"], self.cfg["beam_current"]]:
             self._pvs[name] = self._channel(name)
 
