@@ -156,15 +156,31 @@ def test_put_with_callback_round_trips_in_a_few_ms(ioc, initial):
     assert min(times) < 0.020
 
 
+def settled_size(ioc) -> float:
+    """The true beam size [um] once no model recomputation has run for 0.5 s (a restore of the
+    magnets by the fixture may still be landing when a test starts)."""
+    last = [get(ioc.sim("UPDATES"))]
+
+    def quiet() -> bool:
+        time.sleep(0.5)
+        now = get(ioc.sim("UPDATES"))
+        still, last[0] = now == last[0], now
+        return still
+
+    wait_until(quiet, timeout=30.0)
+    return true_size(ioc)
+
+
 def test_beam_size_noise_statistics_and_timestamps(ioc):
     put(ioc.sim("VBSM_RATE"), 50.0)
-    size = true_size(ioc) * 1e-6
+    size = settled_size(ioc) * 1e-6
     readings: list[tuple[float, float]] = []
     pv = epics.PV(ioc.settings.pv["vbsm"], form="time",
                   callback=lambda value, timestamp, **kw: readings.append((value, timestamp)))
     wait_until(lambda: len(readings) >= 301, timeout=30.0)
     pv.clear_callbacks()
     pv.disconnect()
+    assert true_size(ioc) * 1e-6 == size, "the beam changed while it was sampled"
     values = np.array([v for v, _ in readings[1:301]]) * 1e-6
     stamps = np.array([t for _, t in readings[1:301]])
     assert np.all(np.diff(stamps) > 0)
