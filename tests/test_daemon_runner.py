@@ -267,8 +267,10 @@ def test_resume_is_refused_while_pvs_are_disconnected_and_searches_them_afresh(w
     w.command("ABORT")
     message = w.wait_message("ABORT refused")
     assert "waiting for 1 of 81 setpoint PVs to reconnect" in message and "CESR:VKICK:10:SP" in message
-    assert w["STATE"] == State.PAUSED
-    magnet.connected = True
+    assert message.endswith("searching for them again") and w["STATE"] == State.PAUSED
+    # that refusal made the setpoint's channel anew (the old one is cleared): ABORT once it connects
+    w.wait(lambda: w.machine._pvs["CESR:VKICK:10:SP"] is not magnet and w.machine._pvs["CESR:VKICK:10:SP"].connected,
+           "the setpoint channel made anew")
     w.command("ABORT")
     w.wait_state(State.IDLE)
 
