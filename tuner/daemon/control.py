@@ -454,19 +454,3 @@ class ControlServer:
             else:
                 values[p.key] = int(raw) if p.kind is int else float(raw)
         return values
-
-
-def knob_file_checker(n_correctors: int) -> Callable[[str], int]:
-    """A validator for KNOBFILE writes: the file loads and covers ``n_correctors`` correctors."""
-
-    def check(path: str) -> int:
-        from tuner.knobs import KnobSet
-
-        if not Path(path).is_file():
-            raise ValueError(f"no such file: {path}")
-        knobs = KnobSet.load(path)
-        if len(knobs.corrector_names) != n_correctors:
-            raise ValueError(f"{path} has {len(knobs.corrector_names)} correctors, the machine has {n_correctors}")
-        return len(knobs.eigenvalues)
-
-    return check

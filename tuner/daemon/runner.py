@@ -31,6 +31,7 @@ from tuner.algorithms import BO, RCDS, SPEA2, Chain, KnobScan, Problem, measure_
 from tuner.algorithms.config import algorithm_settings
 from tuner.daemon.core import Action, Command, Core, Event, State, allowed
 from tuner.daemon.journal import Journal, RunInfo, new_run_id, unfinished_runs
+from tuner.daemon.knob_source import load_knob_file
 from tuner.daemon.machine import Interrupted, Machine, MachineFault, name_list
 from tuner.daemon.resume import replay
 from tuner.daemon.safety import Limits, UnsafeMove
@@ -521,9 +522,7 @@ class Runner:
     def _run_knobs(self, params: Mapping[str, Any]) -> Any:
         if not params["knob_file"]:
             return self.knobs
-        from tuner.knobs import KnobSet
-
-        return KnobSet.load(params["knob_file"], self.knobs.corrector_names)
+        return load_knob_file(params["knob_file"], self.knobs.corrector_names)
 
     def _end(self) -> None:
         if self.settings["run"]["on_finish"] == "best" and self.best_setpoints is not None:

@@ -15,32 +15,15 @@ from typing import Any
 
 from caserver.context import FanOutContext
 from tuner.config import load_config
-from tuner.daemon.control import ControlServer, knob_file_checker
+from tuner.daemon.control import ControlServer
 from tuner.daemon.core import State
 from tuner.daemon.journal import data_dir
+from tuner.daemon.knob_source import knob_file_checker, knob_loader
 from tuner.daemon.machine import Machine, corrector_names
-from tuner.daemon.model_knobs import model_knobs
 from tuner.daemon.runner import Runner
 from tuner.daemon.settings import daemon_settings
 
 log = logging.getLogger("tuner.daemon")
-
-
-def knob_loader(settings: Mapping[str, Any], config: Mapping[str, Any], directory: Path):
-    """A callable giving ``(KnobSet, description)``: the configured knob file, else knobs built
-    from the model named in ``daemon.model`` (a misaligned model lattice, not the machine),
-    cached under ``directory``."""
-    names = corrector_names(settings["machine"])
-
-    def load() -> tuple[Any, str]:
-        if settings["knob_file"]:
-            from tuner.knobs import KnobSet
-
-            knobs = KnobSet.load(settings["knob_file"], names)
-            return knobs, f"knobs from file {settings['knob_file']} ({knobs.count} knobs)"
-        return model_knobs(settings["model"], config, names, directory)
-
-    return load
 
 
 class Worker(threading.Thread):
@@ -83,12 +66,12 @@ async def _serve(settings: Mapping[str, Any], config: Mapping[str, Any]) -> int:
     commands: queue.Queue = queue.Queue()
     interrupt = threading.Event()
     names = corrector_names(settings["machine"])
-    control = ControlServer(settings, commands, interrupt, knob_file_checker(len(names)))
+    control = ControlServer(settings, commands, interrupt, knob_file_checker(names))
     loop = asyncio.get_running_loop()
     control.bind(loop)
     machine = Machine(settings["machine"], settings["watch"], interrupt)
     directory = data_dir(settings["data_dir"])
-    knobs = knob_loader(settings, config, directory)
+    knobs = knob_loader(settings, names, config, directory)
     runner = Runner(settings, machine, knobs, control.publish, commands, directory)
     worker = Worker(lambda: runner.serve(threading.Event()))
     signals: list[str] = []
