@@ -12,7 +12,10 @@ Starts a CA repeater, the soft IOC (``iocsim``, caproto or EPICS base via ``--se
 * **fuzz**: ``--fuzz-cases`` bad writes to the writable ``TUNER:`` PVs, counting daemon crashes and
   refused writes that changed a PV or the state;
 * **load**: the evaluation rate of one RCDS run with ``--clients`` EPICS base ``camonitor``
-  processes on every ``TUNER:`` PV, the 81 setpoints and the VBSM, against the rate without them;
+  processes on every ``TUNER:`` PV, the 81 setpoints and the VBSM, against the rate without them:
+  the clients placed as on other hosts (``rate_drop``) and as terminals of this host
+  (``rate_drop_equal_share``; bench/faults/monitors.py says how);
+* with ``--fault-load N`` the fault runs themselves happen under that load (N such clients);
 * **soak**: ``--soak-minutes`` of back-to-back runs; daemon and IOC resident memory and open file
   descriptors (process and children) after the first run and at the end;
 * **access**: writes to ``TUNER:`` PVs from a user outside ``daemon.access`` (and to setpoints, when
@@ -51,12 +54,13 @@ def campaign(server: str, args: argparse.Namespace, ports: Ports, features: set[
     import numpy as np
 
     from faults.campaign import HarnessError, Judge, reset_machine, tally
+    from faults.monitors import Monitors
     from faults.config_fuzz import config_figures
     from faults.fuzz import fuzz_pvs, fuzz_totals
     from faults.kinds import KINDS
-    from faults.load import access_attempts, load_drop, soak
+    from faults.load import access_attempts, load_drop, soak, tuner_pvs
     from faults.operator import Operator
-    from faults.stack import Stack
+    from faults.stack import SETPOINTS, Stack
 
     began = time.monotonic()
     stack = Stack(work / server, server, ports, features).start()
@@ -71,21 +75,21 @@ def campaign(server: str, args: argparse.Namespace, ports: Ports, features: set[
         judge = Judge(stack, op, initial, rng)
         records = []
         kinds = args.kinds or KINDS
-        for index in range(args.runs if "faults" in args.parts else 0):
-            for kind in kinds:
-                algorithm = str(rng.choice(["RCDS", "GA"]))
-                try:
-                    record = judge.run(kind, algorithm)
-                except (HarnessError, RuntimeError, TimeoutError, OSError) as exc:
-                    record = {"kind": kind, "algorithm": algorithm, "injected": True,
-                              "harness_error": f"{type(exc).__name__}: {exc}"}
-                    traceback.print_exc(file=sys.stderr)
-                record["run"] = index
-                records.append(record)
-                with (work / server / "records.jsonl").open("a") as out:  # what an interrupted campaign leaves
-                    out.write(json.dumps(record) + "\n")
-                print(f"[{server}] {kind:18} {algorithm:4} -> {_line(record)}", file=sys.stderr, flush=True)
-        result: dict[str, Any] = {"faults": tally(records)}
+        load = None
+        if args.fault_load and "faults" in args.parts:  # monitors on every PV the load part watches, for all fault runs
+            load = Monitors([*tuner_pvs(stack), *SETPOINTS, "CESR:VBSM:SIGY"], args.fault_load, "remote",
+                            dict(os.environ, **ports.client_env()))
+            time.sleep(5.0)
+        try:
+            for index in range(args.runs if "faults" in args.parts else 0):
+                for kind in kinds:
+                    records.append(_fault_run(judge, kind, str(rng.choice(["RCDS", "GA"])), index, work / server))
+                    print(f"[{server}] {kind:18} {records[-1]['algorithm']:4} -> {_line(records[-1])}",
+                          file=sys.stderr, flush=True)
+        finally:
+            if load is not None:
+                load.stop()
+        result: dict[str, Any] = {"faults": tally(records), "fault_load_clients": args.fault_load}
         parts = set(args.parts)
         reset_machine(stack, op, initial)
         if "fuzz" in parts:
@@ -102,6 +106,22 @@ def campaign(server: str, args: argparse.Namespace, ports: Ports, features: set[
         return result
     finally:
         stack.close()
+
+
+def _fault_run(judge: Any, kind: str, algorithm: str, index: int, work: Path) -> dict[str, Any]:
+    """One fault run's record, also appended to ``work/records.jsonl`` (what an interrupted campaign leaves)."""
+    from faults.campaign import HarnessError
+
+    try:
+        record = judge.run(kind, algorithm)
+    except (HarnessError, RuntimeError, TimeoutError, OSError) as exc:
+        record = {"kind": kind, "algorithm": algorithm, "injected": True,
+                  "harness_error": f"{type(exc).__name__}: {exc}"}
+        traceback.print_exc(file=sys.stderr)
+    record["run"] = index
+    with (work / "records.jsonl").open("a") as out:
+        out.write(json.dumps(record) + "\n")
+    return record
 
 
 def _line(record: dict[str, Any]) -> str:
@@ -139,8 +159,11 @@ def markdown(result: dict[str, Any]) -> str:
             extra.append(f"access: {access['refused']} of {access['attempts']} writes from outside "
                          f"daemon.access refused")
         if load := res.get("load"):
-            extra.append(f"load: {load['clients']} camonitor clients, rate drop {load['rate_drop']:.1%} "
-                         f"(evaluations/s {load['rates_per_s']})")
+            extra.append(f"load: {load['clients']} camonitor clients, rate drop {load['rate_drop']:.1%} placed as on "
+                         f"other hosts, {load.get('rate_drop_equal_share', float('nan')):.1%} as terminals of this "
+                         f"host (evaluations/s {load['rates_per_s']})")
+        if res.get("fault_load_clients"):
+            extra.append(f"the fault runs ran with {res['fault_load_clients']} camonitor clients watching")
         if soak := res.get("soak"):
             grow = {k: f"{v['growth']:+.1%}" for k, v in soak["rss_growth"].items()}
             fds = {k: f"{v['start']}->{v['end']}" for k, v in soak["fd_growth"].items()}
@@ -178,6 +201,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-config-fuzz", dest="config_fuzz", action="store_false",
                         help="skip the configuration-key and knob-file cases (about 2800; a minute or two)")
     parser.add_argument("--clients", type=int, default=100, help="monitoring clients of the load test")
+    parser.add_argument("--fault-load", type=int, default=0, metavar="N",
+                        help="N camonitor clients (placed as on other hosts) watching during every fault run")
     parser.add_argument("--soak-minutes", type=float, default=2.0, help="soak length (full campaign: 20)")
     parser.add_argument("--out", type=Path, default=None, help="JSON file (default bench/results/reliability.json)")
     parser.add_argument("--keep", action="store_true",

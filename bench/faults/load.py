@@ -19,7 +19,8 @@ import numpy as np
 
 from faults.campaign import ENDED, FINISH, SETTLE, HarnessError, reset_machine, start_run
 from faults.operator import Operator
-from faults.stack import SETPOINTS, Proc, Stack, epics_base_bin
+from faults.monitors import PLACEMENTS, Monitors
+from faults.stack import SETPOINTS, Stack
 from report import children, cpu_seconds
 from tuner.daemon.journal import load_run
 
@@ -76,14 +77,16 @@ def one_run(op: Operator, algorithm: str = "RCDS", max_evals: int = LOAD_EVALS) 
 
 
 def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int) -> dict[str, Any]:
-    """Rate of an RCDS run without load, with ``clients`` camonitor processes, and without again; and
-    the CPU seconds per evaluation of the loaded run spent by the daemon, the IOC (event loop and CA
-    server), its model worker and the monitors (which share the machine's cores with the servers)."""
+    """Rate of an RCDS run without load, with ``clients`` camonitor processes placed as clients on other
+    hosts (``rate_drop``), then as clients on this host's terminals (``rate_drop_equal_share``, see
+    :mod:`faults.monitors`), and without again; and the CPU seconds per evaluation of each loaded run
+    spent by the daemon, the IOC (event loop and CA server), its model worker and the monitors."""
     pvs = [*tuner_pvs(stack), *SETPOINTS, "CESR:VBSM:SIGY"]
-    camonitor = str(epics_base_bin("camonitor"))
     env = dict(os.environ, **stack.ports.client_env())
     rates: dict[str, float] = {}
     pauses: list[str] = []
+    cpu: dict[str, dict[str, float]] = {}
+    received: dict[str, dict[str, int]] = {}
 
     def measured(key: str) -> None:
         run = one_run(op)
@@ -92,32 +95,38 @@ def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int) -> 
 
     reset_machine(stack, op, initial)
     measured("idle_before")
-    logs = stack.work / "monitors"
-    logs.mkdir(exist_ok=True)
-    monitors = [Proc([camonitor, "-w", "5", *pvs], env, logs / f"{i}.log") for i in range(clients)]
-    try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and any(m.log.stat().st_size == 0 for m in monitors):
-            time.sleep(0.5)
-        reset_machine(stack, op, initial)
-        sizes = [m.log.stat().st_size for m in monitors]
-        parts = {"daemon": [stack.daemon.pid], "ioc": [stack.ioc.pid], "model": children(stack.ioc.pid),
-                 "monitors": [m.pid for m in monitors]}
-        before = {part: cpu_seconds(pids) for part, pids in parts.items()}
-        measured("loaded")
-        cpu = {part: round((cpu_seconds(pids) - before[part]) / LOAD_EVALS, 4) for part, pids in parts.items()}
-        grown = sum(m.log.stat().st_size > s for m, s in zip(monitors, sizes, strict=True))
-        alive = sum(m.alive() for m in monitors)
-    finally:
-        for monitor in monitors:
-            monitor.stop()
+    for placement in PLACEMENTS:
+        logs = stack.work / f"monitors-{placement}"
+        logs.mkdir(exist_ok=True)
+        monitors = Monitors(pvs, clients, placement, env, logs)
+        try:
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and any(not log.exists() or log.stat().st_size == 0
+                                                      for log in monitors.logs):
+                time.sleep(0.5)
+            reset_machine(stack, op, initial)
+            sizes = [log.stat().st_size if log.exists() else 0 for log in monitors.logs]
+            parts = {"daemon": [stack.daemon.pid], "ioc": [stack.ioc.pid], "model": children(stack.ioc.pid),
+                     "monitors": monitors.pids}
+            before = {part: cpu_seconds(pids) for part, pids in parts.items()}
+            measured(placement)
+            cpu[placement] = {part: round((cpu_seconds(pids) - before[part]) / LOAD_EVALS, 4)
+                              for part, pids in parts.items()}
+            received[placement] = {
+                "clients_alive": monitors.alive(),
+                "clients_receiving_during_run": sum(log.exists() and log.stat().st_size > size
+                                                    for log, size in zip(monitors.logs, sizes, strict=True))}
+        finally:
+            monitors.stop()
     reset_machine(stack, op, initial)
     measured("idle_after")
     idle = (rates["idle_before"] + rates["idle_after"]) / 2
-    return {"clients": clients, "pvs_per_client": len(pvs), "rate_drop": round(1.0 - rates["loaded"] / idle, 3),
-            "rates_per_s": {k: round(v, 3) for k, v in rates.items()}, "clients_alive": alive,
-            "clients_receiving_during_run": grown, "evaluations": LOAD_EVALS,
-            "cpu_s_per_evaluation_loaded": cpu, "spurious_pauses": pauses}
+    return {"clients": clients, "pvs_per_client": len(pvs), "rate_drop": round(1.0 - rates["remote"] / idle, 3),
+            "rate_drop_equal_share": round(1.0 - rates["equal"] / idle, 3),
+            "rates_per_s": {k: round(v, 3) for k, v in rates.items()}, **received["remote"],
+            "received_equal_share": received["equal"], "evaluations": LOAD_EVALS,
+            "cpu_s_per_evaluation_loaded": cpu["remote"], "cpu_s_per_evaluation_equal_share": cpu["equal"],
+            "spurious_pauses": pauses}
 
 
 def soak(stack: Stack, op: Operator, initial: np.ndarray, minutes: float) -> dict[str, Any]:

@@ -3,8 +3,9 @@
 Records are processed by EPICS base's C database and served by its CA
 server (rsrv); only device support is Python.  Setpoints are ``ao`` records
 with DRVL/DRVH from the configuration, so EPICS clamps a put beyond them and
-holds the limit; ``SIM:SP_CLAMP`` narrows them around the present values.  Their puts are blocking: a put-callback completes when the
-magnet has settled.  Readbacks, the VBSM, the BPMs and the beam current are
+holds the limit; ``SIM:SP_CLAMP`` narrows them around the present values.
+Their puts are blocking: a put-callback completes when the magnet has
+settled (with settle time 0, on EPICS' own thread as the put is processed).  Readbacks, the VBSM, the BPMs and the beam current are
 ``ai`` records whose severity says what is wrong (INVALID when the beam is
 lost or the VBSM invalid, MAJOR when a reading is out of range); a stale VBSM
 simply stops being processed, so its timestamp stops.
@@ -28,6 +29,7 @@ import logging
 import math
 import os
 import tempfile
+from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -71,7 +73,12 @@ class LoopDispatcher:
     """softioc's record-callback dispatcher onto a running asyncio loop.
 
     A callback runs as soon as the loop gets to it; when it returns an
-    awaitable, the record's processing completes once that is done.
+    awaitable, the record's processing completes once that is done.  A
+    callback with an ``at_once`` attribute is first offered to it on the
+    calling (EPICS) thread: when ``at_once(*func_args)`` returns True it has
+    handed the work to the loop itself and the processing completes there and
+    then, as a non-blocking record's does, without a second processing
+    after the loop (a put to a magnet that does not ramp).
     """
 
     def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
@@ -79,6 +86,11 @@ class LoopDispatcher:
 
     def __call__(self, func: Callable, func_args: tuple = (), completion: Callable | None = None,
                  completion_args: tuple = ()) -> None:
+        at_once = getattr(func, "at_once", None)
+        if at_once is not None and at_once(*func_args):
+            record = completion_args[0]  # softioc hands the record being processed to its completion
+            record.PACT = 0  # the record's processing then ends now, as a non-blocking record's does
+            return
         self.loop.call_soon_threadsafe(self._start, func, func_args, completion, completion_args)
 
     def _start(self, func: Callable, args: tuple, completion: Callable | None, completion_args: tuple) -> None:
@@ -127,6 +139,7 @@ class EpicsIOC(MachineServer):
         self.names: list[str] = []
         self._rejected: dict[str, str] = {}
         self._setpoints: dict[str, tuple[Any, int]] = {}
+        self._applying: deque[tuple[Callable[[float], Any], float]] = deque()  # completed puts the loop applies next
         self._build_magnets()
         self._build_monitors()
         self._build_sim()
@@ -244,7 +257,27 @@ class EpicsIOC(MachineServer):
                 _set(self.rb[index], *change)
             self.machine.model.request()
             return None
+
+        def at_once(value: float) -> bool:
+            """With no ramp (settle time 0) the magnet is where it was put at once: the put completes on
+            EPICS' thread, and the loop applies it (readback, model request) next, in put order, a burst
+            of puts in one pass.  A round trip through the loop per put made 81 puts take 2.5 times as long."""
+            if self.machine.bank.settle_time > 0:
+                return False
+            self._applying.append((update, value))
+            if len(self._applying) == 1:
+                assert self.loop is not None
+                self.loop.call_soon_threadsafe(self._apply_puts)
+            return True
+
+        update.at_once = at_once  # type: ignore[attr-defined]  (read by LoopDispatcher)
         return update
+
+    def _apply_puts(self) -> None:
+        """Apply the puts :meth:`_put_magnet`'s ``at_once`` completed, oldest first."""
+        while self._applying:
+            update, value = self._applying.popleft()
+            update(value)
 
     def _put_fault(self, suffix: str) -> Callable[[int], Any]:
         async def update(value: int) -> None:

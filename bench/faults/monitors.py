@@ -1,0 +1,85 @@
+"""A monitoring load: EPICS base ``camonitor`` processes watching PVs, as an archiver, an alarm server
+and panels would.
+
+In a control room those clients run on other hosts: they cost the IOC host its servers' work for
+them (rsrv's or caproto's fan-out of every update to every client) and nothing else.  On one host
+they also take its cores.  Two placements say which is which:
+
+* ``"remote"`` (the stand-in for other hosts): the clients share one session whose autogroup has
+  the weakest weight (``/proc/PID/autogroup`` nice 19) and run ``SCHED_IDLE``, so they get the
+  CPU the servers leave.  A client that cannot keep up is the server's flow control at work, as
+  it is for a slow client on the network: rsrv and caproto keep a subscription's newest updates.
+* ``"equal"``: each client in its own session, as if started from its own terminal on this host;
+  with autogroup scheduling each then weighs as much as the whole IOC.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shlex
+import signal
+import subprocess
+from pathlib import Path
+
+from faults.stack import epics_base_bin
+
+PLACEMENTS = ("remote", "equal")
+
+
+def _idle_scheduling() -> None:
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+
+
+class Monitors:
+    """``n`` ``camonitor`` processes on ``pvs``, each logging to ``log_dir/<i>.log`` (or nowhere).
+
+    Args:
+        pvs: the PV names every client monitors.
+        n: the number of clients.
+        placement: ``"remote"`` or ``"equal"`` (see the module's text).
+        env: the clients' environment (their Channel Access ports).
+        log_dir: where each client's output goes; None discards it.
+    """
+
+    def __init__(self, pvs: list[str], n: int, placement: str, env: dict[str, str] | None = None,
+                 log_dir: Path | None = None) -> None:
+        if placement not in PLACEMENTS:
+            raise ValueError(f"placement {placement!r} is not one of {', '.join(PLACEMENTS)}")
+        self.placement = placement
+        self.logs = [log_dir / f"{i}.log" for i in range(n)] if log_dir is not None else []
+        command = [str(epics_base_bin("camonitor")), *pvs]
+        outputs = [str(log) for log in self.logs] or ["/dev/null"] * n
+        if placement == "remote":  # one shell starts them all: one session, one autogroup, SCHED_IDLE inherited
+            loop = f'for out in {" ".join(shlex.quote(out) for out in outputs)}; do "$@" >"$out" 2>&1 & done; wait'
+            self._leaders = [subprocess.Popen(["/bin/sh", "-c", loop, "monitors", *command], env=env,
+                                              start_new_session=True, preexec_fn=_idle_scheduling)]
+            with contextlib.suppress(OSError), open(f"/proc/{self._leaders[0].pid}/autogroup", "w") as group:
+                group.write("19")
+        else:
+            self._leaders = []
+            for out in outputs:
+                with open(out, "w") as log:
+                    self._leaders.append(subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                                          start_new_session=True))
+
+    @property
+    def pids(self) -> list[int]:
+        """The ``camonitor`` processes' ids (for their CPU account)."""
+        if self.placement == "equal":
+            return [p.pid for p in self._leaders]
+        with contextlib.suppress(OSError), open(f"/proc/{self._leaders[0].pid}/task/{self._leaders[0].pid}/children") as f:
+            return [int(pid) for pid in f.read().split()]
+        return []
+
+    def alive(self) -> int:
+        """How many clients are running."""
+        return sum(os.path.exists(f"/proc/{pid}") for pid in self.pids)
+
+    def stop(self) -> None:
+        """End every client (SIGTERM to each session's process group) and reap the launchers."""
+        for leader in self._leaders:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(leader.pid, signal.SIGTERM)
+        for leader in self._leaders:
+            leader.wait()
