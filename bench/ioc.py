@@ -39,6 +39,7 @@ import argparse
 import contextlib
 import os
 import platform
+import shutil
 import signal
 import statistics
 import subprocess
@@ -170,24 +171,35 @@ def measure(server: str, port: int, args: argparse.Namespace) -> dict:
             parts = {"ioc": [ioc.process.pid], "model": children(ioc.process.pid), "monitors": monitors,
                      "client": [os.getpid()]}
             count, t_start = 0, time.perf_counter()
+            writes, waits = [], []
             before = {part: cpu_seconds(pids) for part, pids in parts.items()}
             while time.perf_counter() - t_start < args.load_seconds:
+                t0 = time.perf_counter()
                 write_confirm()
+                t1 = time.perf_counter()
                 readings.wait_newer(args.readings)
+                writes.append(t1 - t0)
+                waits.append(time.perf_counter() - t1)
                 count += 1
             rate = count / (time.perf_counter() - t_start)
-            return rate, {part: round((cpu_seconds(pids) - before[part]) / count, 4) for part, pids in parts.items()}
+            cpu = {part: round((cpu_seconds(pids) - before[part]) / count, 4) for part, pids in parts.items()}
+            return rate, {**cpu, "write_median_s": round(statistics.median(writes), 4),
+                          "readings_wait_median_s": round(statistics.median(waits), 4)}
 
         idle, cpu_idle = evaluation_rate([])
         watched_pvs = [sp for sp, _ in ioc.magnet_pvs] + [ioc.settings.pv["vbsm"]]
         loaded: dict[str, tuple[float, dict[str, float]]] = {}
+        subscribed: dict[str, int] = {}
         for placement in PLACEMENTS:
-            clients = Monitors(watched_pvs, args.monitors, placement)
+            logs = args.tmp / f"ioc-bench-monitors-{os.getpid()}-{server}-{placement}"
+            logs.mkdir(parents=True, exist_ok=True)
+            clients = Monitors(watched_pvs, args.monitors, placement, log_dir=logs)
             try:
-                time.sleep(args.monitor_connect)
+                subscribed[placement] = clients.wait_subscribed(args.monitor_connect)
                 loaded[placement] = evaluation_rate(clients.pids)
             finally:
                 clients.stop()
+                shutil.rmtree(logs, ignore_errors=True)
         batch.put(initial, timeout=5.0)
         reconnect = _reconnect(ioc, start, plain + [vbsm])
         ioc = reconnect[1]
@@ -202,6 +214,7 @@ def measure(server: str, port: int, args: argparse.Namespace) -> dict:
         "evaluations_per_s_idle": round(idle, 3),
         "evaluations_per_s_monitored": round(loaded["remote"][0], 3),
         "monitor_clients": args.monitors,
+        "monitor_clients_subscribed": subscribed,
         "rate_drop_100_monitors": round(1.0 - loaded["remote"][0] / idle, 4),
         "ioc_cpu_s_per_evaluation_idle": cpu_idle["ioc"],
         "ioc_cpu_s_per_evaluation_monitored": loaded["remote"][1]["ioc"],
@@ -210,9 +223,13 @@ def measure(server: str, port: int, args: argparse.Namespace) -> dict:
         "client_cpu_s_per_evaluation_idle": cpu_idle["client"],
         "client_cpu_s_per_evaluation_monitored": loaded["remote"][1]["client"],
         "monitors_cpu_s_per_evaluation": loaded["remote"][1]["monitors"],
+        "evaluation_write_median_s_idle": cpu_idle["write_median_s"],
+        "evaluation_write_median_s_monitored": loaded["remote"][1]["write_median_s"],
+        "evaluation_readings_wait_median_s_idle": cpu_idle["readings_wait_median_s"],
+        "evaluation_readings_wait_median_s_monitored": loaded["remote"][1]["readings_wait_median_s"],
         "evaluations_per_s_monitored_equal_share": round(loaded["equal"][0], 3),
         "rate_drop_100_monitors_equal_share": round(1.0 - loaded["equal"][0] / idle, 4),
-        "cpu_s_per_evaluation_monitored_equal_share": loaded["equal"][1],
+        "cpu_s_per_evaluation_monitored_equal_share": loaded["equal"][1],  # with its write and wait medians
         "reconnect_after_restart_s": reconnect[0],
         "ioc_exit_code": code,
     }
@@ -246,7 +263,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--readings", type=int, default=2, help="VBSM readings per evaluation")
     parser.add_argument("--monitors", type=int, default=100, help="camonitor processes of the load")
     parser.add_argument("--load-seconds", type=float, default=20.0, help="length of each rate measurement [s]")
-    parser.add_argument("--monitor-connect", type=float, default=5.0, help="time given the monitors to connect")
+    parser.add_argument("--monitor-connect", type=float, default=60.0,
+                        help="most time given the monitors to subscribe to all their PVs [s]")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--servers", nargs="+", choices=SERVERS, default=list(SERVERS))
     parser.add_argument("--out", type=Path, default=RESULTS / "ioc.json")

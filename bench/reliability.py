@@ -77,9 +77,12 @@ def campaign(server: str, args: argparse.Namespace, ports: Ports, features: set[
         kinds = args.kinds or KINDS
         load = None
         if args.fault_load and "faults" in args.parts:  # monitors on every PV the load part watches, for all fault runs
+            logs = work / server / "fault-monitors"
+            logs.mkdir(parents=True, exist_ok=True)
             load = Monitors([*tuner_pvs(stack), *SETPOINTS, "CESR:VBSM:SIGY"], args.fault_load, "remote",
-                            dict(os.environ, **ports.client_env()))
-            time.sleep(5.0)
+                            dict(os.environ, **ports.client_env()), logs)
+            print(f"[{server}] {load.wait_subscribed(120.0)} of {args.fault_load} monitors subscribed to all PVs",
+                  file=sys.stderr, flush=True)
         try:
             for index in range(args.runs if "faults" in args.parts else 0):
                 for kind in kinds:

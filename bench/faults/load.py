@@ -100,10 +100,7 @@ def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int) -> 
         logs.mkdir(exist_ok=True)
         monitors = Monitors(pvs, clients, placement, env, logs)
         try:
-            deadline = time.monotonic() + 60
-            while time.monotonic() < deadline and any(not log.exists() or log.stat().st_size == 0
-                                                      for log in monitors.logs):
-                time.sleep(0.5)
+            subscribed = monitors.wait_subscribed(120.0)
             reset_machine(stack, op, initial)
             sizes = [log.stat().st_size if log.exists() else 0 for log in monitors.logs]
             parts = {"daemon": [stack.daemon.pid], "ioc": [stack.ioc.pid], "model": children(stack.ioc.pid),
@@ -113,7 +110,7 @@ def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int) -> 
             cpu[placement] = {part: round((cpu_seconds(pids) - before[part]) / LOAD_EVALS, 4)
                               for part, pids in parts.items()}
             received[placement] = {
-                "clients_alive": monitors.alive(),
+                "clients_subscribed_to_all_pvs": subscribed, "clients_alive": monitors.alive(),
                 "clients_receiving_during_run": sum(log.exists() and log.stat().st_size > size
                                                     for log, size in zip(monitors.logs, sizes, strict=True))}
         finally:

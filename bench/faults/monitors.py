@@ -20,11 +20,20 @@ import os
 import shlex
 import signal
 import subprocess
+import time
 from pathlib import Path
 
 from faults.stack import epics_base_bin
 
 PLACEMENTS = ("remote", "equal")
+
+
+def _lines(path: Path) -> int:
+    try:
+        with path.open("rb") as f:
+            return sum(chunk.count(b"\n") for chunk in iter(lambda: f.read(1 << 16), b""))
+    except OSError:
+        return 0
 
 
 def _idle_scheduling() -> None:
@@ -46,7 +55,7 @@ class Monitors:
                  log_dir: Path | None = None) -> None:
         if placement not in PLACEMENTS:
             raise ValueError(f"placement {placement!r} is not one of {', '.join(PLACEMENTS)}")
-        self.placement = placement
+        self.placement, self.pvs = placement, list(pvs)
         self.logs = [log_dir / f"{i}.log" for i in range(n)] if log_dir is not None else []
         command = [str(epics_base_bin("camonitor")), *pvs]
         outputs = [str(log) for log in self.logs] or ["/dev/null"] * n
@@ -62,6 +71,17 @@ class Monitors:
                 with open(out, "w") as log:
                     self._leaders.append(subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT,
                                                           start_new_session=True))
+
+    def wait_subscribed(self, timeout: float) -> int:
+        """Wait until every client has printed a first value of each of its PVs (needs ``log_dir``), at
+        most ``timeout`` s; return how many clients had by then."""
+        need = len(self.pvs)
+        deadline = time.monotonic() + timeout
+        while True:
+            done = sum(_lines(log) >= need for log in self.logs)
+            if done == len(self.logs) or time.monotonic() > deadline:
+                return done
+            time.sleep(0.5)
 
     @property
     def pids(self) -> list[int]:
