@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 from epics import dbr
 
+from tuner.daemon.core import State
+
 pytestmark = pytest.mark.timeout(120)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -202,3 +204,32 @@ def test_algo_offers_bo_scan_and_chain_and_chain_stages_are_checked(control):
     assert (snapshot["algorithm"], snapshot["chain"], snapshot["bo_max_evals"]) == ("CHAIN", "BO,RCDS", 40)
     assert "STAGE" not in {name.removeprefix("TUNER:") for name, channel in control.server.pvdb.items()
                            if channel._hook is not None}
+
+
+def test_progress_is_posted_at_the_display_rate_and_before_any_state_change(control):
+    import time
+
+    client = control.new_client()
+    order: list[tuple[str, float]] = []
+    callbacks = []  # caproto's client holds callbacks by weak reference
+    for suffix in ("NEVAL", "STATE"):
+        callbacks.append(lambda sub, response, key=suffix: order.append((key, response.data[0])))
+        client.get_pvs(control.prefix + suffix, timeout=5)[0].subscribe().add_callback(callbacks[-1])
+    deadline = time.monotonic() + 10
+    while len(order) < 2 and time.monotonic() < deadline:  # each subscription's first value
+        time.sleep(0.02)
+    del order[:]
+    period = control.server.display_period
+    t0 = time.monotonic()
+    for n in range(1, 41):  # 40 evaluations in about 0.4 s: a client sees the newest, not all 40
+        control.server.publish(NEVAL=n)
+        time.sleep(0.01)
+    control.server.publish(NEVAL=41)
+    control.server.publish(STATE=State.DONE)  # the end: NEVAL 41 reaches the client before DONE
+    deadline = time.monotonic() + 10
+    while not any(key == "STATE" for key, _ in order) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    counts = [value for key, value in order if key == "NEVAL"]
+    assert counts[-1] == 41 and order[-1][0] == "STATE"
+    assert len(counts) <= (time.monotonic() - t0) / period + 2 <= 6, order  # not one post per evaluation
+    assert counts == sorted(counts)

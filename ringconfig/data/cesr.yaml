@@ -175,6 +175,9 @@ daemon:
     max_size_ratio: 3.0
   # HEARTBEAT and ELAPSED update period [s].
   heartbeat_period: 1.0
+  # Shortest time between two posts of a run's progress PVs (NEVAL, PERCENT, BEST, KNOBS, HIST:*, STAGE,
+  # GA:*) [s]: each client gets the newest values at most this often, not one update per evaluation.
+  display_period: 0.5
 studies:
   # Paper simulation studies (docs/studies.md).  Results go to out_dir/<study>/; trials are cached there.
   out_dir: data/studies

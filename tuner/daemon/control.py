@@ -36,6 +36,10 @@ TEXT_LENGTH = 1024
 #: Elements of each waveform PV; a longer history keeps its latest values (``.NORD`` gives the length).
 WAVEFORM_LENGTH = 4096
 
+#: What a run updates every evaluation: posted at most every ``daemon.display_period`` s.
+PROGRESS = frozenset({"NEVAL", "PERCENT", "BEST", "KNOBS", "HIST:N", "HIST:SIGY", "STAGE",
+                      "GA:GEN", "GA:EPS", "GA:FRONT:SIGY", "GA:FRONT:ORBIT"})
+
 
 def waveforms(vbsm_units: str, bpm_units: str) -> tuple[tuple[str, str], ...]:
     """The waveform PVs (suffix, EGU)."""
@@ -285,6 +289,8 @@ class ControlServer:
         self.pvdb: dict[str, Any] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
         self._updates: asyncio.Queue | None = None
+        self.display_period = float(settings["display_period"])
+        self._wake_pending = False
         logging.getLogger("caproto.circ").addFilter(_QUIET)
         text = {"max_length": TEXT_LENGTH, "string_encoding": "utf-8"}
 
@@ -337,11 +343,34 @@ class ControlServer:
 
     # -- server side -----------------------------------------------------------
     async def run_updates(self) -> None:
-        """Apply published updates forever (run as a task on the loop given to :meth:`bind`)."""
+        """Apply published updates forever (run as a task on the loop given to :meth:`bind`).
+
+        Progress values (:data:`PROGRESS`) are held and posted together at most every
+        ``display_period`` s, the newest of each; any other update (a state, a message) first posts
+        what is held, so a client never sees a run's end before its last evaluation.
+        """
+        loop = asyncio.get_running_loop()
+        held: dict[str, Any] = {}
+        last_post = -math.inf
         while True:
             values = await self._updates.get()
-            for key, value in values.items():
+            others = {key: value for key, value in values.items() if key not in PROGRESS}
+            held.update((key, value) for key, value in values.items() if key in PROGRESS)
+            due = loop.time() - last_post >= self.display_period
+            if held and (others or due):
+                for key, value in held.items():
+                    await self._apply(key, value)
+                held.clear()
+                last_post = loop.time()
+            elif held and not self._wake_pending:  # post what is held when the period is over
+                self._wake_pending = True
+                loop.call_later(last_post + self.display_period - loop.time(), self._wake)
+            for key, value in others.items():
                 await self._apply(key, value)
+
+    def _wake(self) -> None:
+        self._wake_pending = False
+        self._updates.put_nowait({})
 
     def bind(self, loop: asyncio.AbstractEventLoop) -> None:
         """Attach to the server's loop before any worker publishes."""

@@ -55,9 +55,9 @@ def daemon_settings(config: Mapping[str, Any] | str | None = None) -> dict[str, 
         lim = merged["limits"][family]
         if not all(_number(lim[k]) for k in lim) or not lim["low"] < lim["high"] or lim["max_step"] <= 0:
             raise ConfigError(f"daemon.limits.{family} needs finite low < high and max_step > 0, got {lim}")
-    if not _number(merged["heartbeat_period"]) or merged["heartbeat_period"] <= 0:
-        raise ConfigError(f"daemon.heartbeat_period must be a positive number of seconds, got "
-                          f"{merged['heartbeat_period']!r}")
+    for key in ("heartbeat_period", "display_period"):
+        if not _number(merged[key]) or merged[key] <= 0:
+            raise ConfigError(f"daemon.{key} must be a positive number of seconds, got {merged[key]!r}")
     if not Path(merged["data_dir"]).expanduser().is_absolute():
         raise ConfigError(f"daemon.data_dir must be an absolute path or start with ~ (a relative one would "
                           f"depend on the directory the daemon is started from), got {merged['data_dir']!r}")
