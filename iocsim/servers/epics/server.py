@@ -5,10 +5,11 @@ server (rsrv); only device support is Python.  Setpoints are ``ao`` records
 with DRVL/DRVH from the configuration, so EPICS clamps a put beyond them and
 holds the limit; ``SIM:SP_CLAMP`` narrows them around the present values.
 Their puts are blocking: a put-callback completes when the magnet has
-settled (with settle time 0, on EPICS' own thread as the put is processed).  Readbacks, the VBSM, the BPMs and the beam current are
-``ai`` records whose severity says what is wrong (INVALID when the beam is
-lost or the VBSM invalid, MAJOR when a reading is out of range); a stale VBSM
-simply stops being processed, so its timestamp stops.
+settled (with settle time 0, on EPICS' own thread as the put is processed).
+Readbacks, the VBSM, the BPMs and the beam current are ``ai`` records whose
+severity says what is wrong (INVALID when the beam is lost or the VBSM
+invalid, MAJOR when a reading is out of range); a stale VBSM simply stops
+being processed, so its timestamp stops.
 
 Access security is EPICS's own: the policy is written as an ``.acf`` file
 and loaded with ``asSetFilename`` before ``iocInit``.  The audit listens
