@@ -93,7 +93,9 @@ def test_every_magnet_reads_and_writes_with_units_and_limits(ioc, initial):
         target = start + 0.01 * (control.upper_ctrl_limit - control.lower_ctrl_limit) / 100
         assert put_status(sp, target) == dbr.ECA_NORMAL
         assert get(sp) == pytest.approx(target)
-        assert get(rb) == pytest.approx(target)
+        # settle time 0: the epics server completes the put as it is processed and posts the readback
+        # right after (caproto before the completion)
+        wait_until(lambda: get(rb) == pytest.approx(target), timeout=2.0)
     assert get(ioc.magnet_pvs[0][1]) != pytest.approx(initial[0])
 
 
@@ -255,8 +257,8 @@ def test_a_clamped_setpoint_holds_another_value_than_written_and_completes(ioc, 
 
 
 def test_drift_changes_the_beam_but_not_the_readbacks(ioc, initial):
+    before = settled_size(ioc)  # not a size the previous test's restore is still replacing
     count = get(ioc.sim("UPDATES"))
-    before = true_size(ioc)
     put(ioc.sim("DRIFT_RATE"), 20.0)  # urad/s rms over the kickers
     time.sleep(1.5)
     model_update(ioc, count)
