@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -133,10 +135,14 @@ def test_epics_base_tools_drive_the_epics_server(spare_ioc):
         time.sleep(0.2)
     assert "INVALID" in alarm and "READ" in alarm
     ca_tool("caput", ioc.sim("BEAM_LOSS"), "OFF")
-    try:  # camonitor prints every update until stopped: a 20 Hz VBSM gives many in 6 s
-        monitor = subprocess.run([shutil.which("camonitor", path=str(Path(sys.executable).parent)), vbsm],
-                                 capture_output=True, text=True, timeout=6.0)
-        lines = monitor.stdout.splitlines()
-    except subprocess.TimeoutExpired as stopped:
-        lines = (stopped.stdout or b"").decode().splitlines()
-    assert sum(vbsm in line for line in lines) >= 10
+    # camonitor prints every update until stopped: a 20 Hz VBSM gives many in 6 s.  It runs in a session
+    # of its own and the whole session is stopped: the venv's camonitor is a Python launcher whose C
+    # child outlived a kill of the launcher alone.
+    monitor = subprocess.Popen([shutil.which("camonitor", path=str(Path(sys.executable).parent)), vbsm],
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        out, _ = monitor.communicate(timeout=6.0)
+    except subprocess.TimeoutExpired:
+        os.killpg(monitor.pid, signal.SIGTERM)
+        out, _ = monitor.communicate(timeout=10.0)
+    assert sum(vbsm in line for line in out.splitlines()) >= 10
