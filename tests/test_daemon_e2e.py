@@ -6,6 +6,7 @@ the others against the caproto one.
 
 from __future__ import annotations
 
+import re
 import signal
 import time
 
@@ -313,8 +314,9 @@ def _while_the_ioc_is_away(ca, killed):
     paused = time.monotonic() - killed
     fault = ca.wait_msg("FAULT: RUNNING -> PAUSED (")  # MSG follows STATE
     assert "disconnect" in fault, fault
-    ca.put("CMD", "RESUME")  # the IOC is not back yet: refused, with the count of PVs missing
-    assert "waiting for 86 of 86 PVs to reconnect" in ca.wait_msg("RESUME refused"), ca.tuner("MSG")
+    ca.put("CMD", "RESUME")  # the IOC is not (all) back yet: refused, with the count of PVs missing
+    refused = ca.wait_msg("PVs to reconnect")  # not a read of MSG cut short while it changes
+    assert re.search(r"RESUME refused: waiting for \d+ of 86 PVs to reconnect", refused), refused
     _heartbeat_counts(ca)
     return paused, fault
 
