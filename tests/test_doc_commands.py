@@ -69,8 +69,8 @@ OVERRIDES: dict[str, tuple[str | None, str]] = {
     "tuner study ga-genes --model full": (f"tuner study ga-genes --model full {GA_SMALL}", "small size"),
     "tuner study ga-range": ("tuner study ga-range --processes 0 --no-progress --factors 1 --lattices 1 "
                              "--table-lattices 0 --suspect-lattices 0 --population 4 --generations 2", "small size"),
-    "tuner study ga-range --table-lattices 81 --suspect-lattices 30": (
-        None, "the line before at its published size (hours)"),
+    "tuner study ga-range --suspect-factor 1": (
+        None, "the line before (its published size: tens of minutes) with the suspects at another factor"),
     "tuner study ga-range --seeded --initial concentrated": (None, "a variant of the ga-range line run above"),
     "tuner study ga-range --model full --factors 1,10 --lattices 2 --table-lattices 0 --suspect-lattices 0": (
         None, "a variant of the ga-range line run above, on the full ring (minutes)"),
