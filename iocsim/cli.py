@@ -119,6 +119,17 @@ def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
+def _server_port(text: str) -> int:
+    """The TCP port of ``EPICS_CA_SERVER_PORT`` (1-65535), or ValueError naming the variable."""
+    try:
+        port = int(text)
+    except ValueError:
+        raise ValueError(f"EPICS_CA_SERVER_PORT must be a port number, got {text!r}") from None
+    if not 1 <= port <= 65535:
+        raise ValueError(f"EPICS_CA_SERVER_PORT must be between 1 and 65535, got {port}")
+    return port
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``iocsim`` console script."""
     parser = build_parser()
@@ -138,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         config = load_config(args.config)
         settings = load_settings(config["ioc"])
         policy = load_acf(args.access) if args.access else OPEN_POLICY
-        port = int(os.environ.get("EPICS_CA_SERVER_PORT", "5064"))
+        port = _server_port(os.environ.get("EPICS_CA_SERVER_PORT", "5064"))
         audit = AuditLog(args.audit, args.server) if args.audit else None
     except (ConfigError, AccessFileError, ValueError) as exc:
         print(f"iocsim: error: {exc}", file=sys.stderr)

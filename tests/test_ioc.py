@@ -283,6 +283,15 @@ def test_bad_arguments_exit_with_a_clear_error():
     assert result.returncode == 2 and "--settle-time" in result.stderr
 
 
+@pytest.mark.parametrize("value", ["70000", "0", "x5064"])
+def test_a_bad_server_port_exits_with_an_error_naming_the_variable(value):
+    env = dict(ioc_env(free_port()), EPICS_CA_SERVER_PORT=value)
+    result = subprocess.run(iocsim_command(), env=env, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert "EPICS_CA_SERVER_PORT" in result.stderr and value.lstrip("x") in result.stderr
+    assert "Traceback" not in result.stderr
+
+
 @pytest.mark.parametrize("output", ["inherited", "piped to the parent"])
 def test_the_ioc_exits_when_its_parent_dies(output):
     # "piped": the parent reads the IOC's output until it is ready, then dies with the
