@@ -194,9 +194,12 @@ class EpicsIOC(MachineServer):
         control = {"ASG": SIMULATION}
 
         def number(suffix: str, action: Callable[[float], None]) -> Any:
+            # blocking: a put completes once the value is in effect, so a magnet put after it sees the
+            # new settle time (a non-blocking record completed first, and the magnet put could still
+            # find the old one: a ramp of 0.6 s completed in 1 ms in a CI run)
             pv = pvs[suffix]
             return self._record(builder.aOut, s.sim(suffix), initial_value=pv.initial, DRVL=pv.low, DRVH=pv.high,
-                                EGU=pv.units, PREC=pv.precision, on_update=action, **control)
+                                EGU=pv.units, PREC=pv.precision, on_update=action, blocking=True, **control)
 
         def enum(suffix: str, states: tuple[str, str], action: Callable[[int], Any]) -> Any:
             # blocking: a put completes once the fault is in effect (as caproto's awaited hook does)
