@@ -84,6 +84,16 @@ def test_the_ioc_answering_is_the_one_started(ioc):
     assert "pvs=" in ioc.ready_line and str(ioc.port) in ioc.ready_line
 
 
+def assert_readback(ioc, rb: str, value: float) -> None:
+    """With settle time 0, caproto posts the readback before the put completes; the epics server
+    completes the put as rsrv processes it and posts the readback from its loop right after, which a
+    loaded machine can delay past the next read."""
+    if ioc.server == "caproto":
+        assert get(rb) == pytest.approx(value)
+    else:
+        wait_until(lambda: get(rb) == pytest.approx(value), timeout=2.0)
+
+
 def test_every_magnet_reads_and_writes_with_units_and_limits(ioc, initial):
     for (sp, rb), start in zip(ioc.magnet_pvs, initial):
         control = epics.PV(sp, form="ctrl")
@@ -93,9 +103,7 @@ def test_every_magnet_reads_and_writes_with_units_and_limits(ioc, initial):
         target = start + 0.01 * (control.upper_ctrl_limit - control.lower_ctrl_limit) / 100
         assert put_status(sp, target) == dbr.ECA_NORMAL
         assert get(sp) == pytest.approx(target)
-        # settle time 0: the epics server completes the put as it is processed and posts the readback
-        # right after (caproto before the completion)
-        wait_until(lambda: get(rb) == pytest.approx(target), timeout=2.0)
+        assert_readback(ioc, rb, target)
     assert get(ioc.magnet_pvs[0][1]) != pytest.approx(initial[0])
 
 
@@ -104,7 +112,8 @@ def test_out_of_limit_and_bad_writes_are_refused_or_clamped_visibly(ioc, initial
     high = ioc.settings.kickers.drvh
     if ioc.server == "epics":  # an ao record clamps to DRVH and completes the put normally
         assert put_status(sp, high * 1.5) == dbr.ECA_NORMAL
-        assert get(sp) == pytest.approx(high) and get(rb) == pytest.approx(high)
+        assert get(sp) == pytest.approx(high)
+        assert_readback(ioc, rb, high)
         assert get(f"{sp}.DRVH") == pytest.approx(high)
         put(sp, initial[4])
     else:  # caproto refuses a value outside the control limits
@@ -113,7 +122,8 @@ def test_out_of_limit_and_bad_writes_are_refused_or_clamped_visibly(ioc, initial
     # so on both the value held must be read back to know.
     nan_status = put_status(sp, float("nan"))
     assert (nan_status == dbr.ECA_NORMAL) if ioc.server == "epics" else (nan_status != dbr.ECA_NORMAL)
-    assert get(sp) == pytest.approx(initial[4]) and get(rb) == pytest.approx(initial[4])
+    assert get(sp) == pytest.approx(initial[4])
+    assert_readback(ioc, rb, initial[4])
     message = get(ioc.sim("MESSAGE"), as_string=True)
     assert sp in message and "rejected" in message
     assert put_status(sp, high) == dbr.ECA_NORMAL  # the limit itself is allowed
