@@ -52,9 +52,9 @@ def true_size(ioc) -> float:
 
 
 @pytest.fixture(scope="module", params=SERVERS)
-def ioc(request, ioc):
+def ioc(request):
     """Each test here runs against the session IOC of each server (caproto's, then the epics one)."""
-    return ioc if request.param == "caproto" else request.getfixturevalue("epics_ioc")
+    return request.getfixturevalue(f"{request.param}_ioc")
 
 
 @pytest.fixture(scope="module")
