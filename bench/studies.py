@@ -8,13 +8,16 @@ The wall time includes starting the local cluster (not the external one) and
 each worker's first (design-lattice) build.
 
 Keys: ``trials_per_s`` (local, by worker count), ``trials_per_s_external_2``;
-``table2_estimated_s``, 179 trials at the local 2-worker rate; ``table2_steady_state_s``, 179
-times the mean trial wall time over 2 workers; ``table2_cpu_s``, 179 times the mean trial CPU
-time over 2 workers, what the study takes on 2 otherwise idle cores (the wall figures grow
-with the load others put on the machine, reported with each run).
+``table2_estimated_s``, the 2-worker run's wall time (start-up included, paid once as a real
+run pays it) plus the trials it did not run of the 179 at its mean trial wall time over 2
+workers; ``table2_steady_state_s``, 179 times the mean trial wall time over 2 workers;
+``table2_cpu_s``, 179 times the mean trial CPU time over 2 workers, what the study takes on 2
+otherwise idle cores (the wall figures grow with the load others put on the machine, reported
+with each run).  With ``--table2`` it also runs the 179 trials on 2 local workers:
+``table2_measured_s``, the wall time the estimate stands for.
 
-Run: ``.venv/bin/python bench/studies.py [--lattices 16]`` (about 4 minutes on an idle machine; fewer
-lattices overweight the start-up).  Prints the JSON and writes ``bench/results/studies.json``.
+Run: ``.venv/bin/python bench/studies.py [--lattices 16] [--table2]`` (about 4 minutes on an idle
+machine, 7 more with ``--table2``).  Prints the JSON and writes ``bench/results/studies.json``.
 """
 
 from __future__ import annotations
@@ -57,6 +60,12 @@ def measure(execution: Execution, lattices: int) -> dict:
             "mean_cpu_s": facts["mean_cpu_s"], "load_avg_1min": [round(load, 2), round(os.getloadavg()[0], 2)]}
 
 
+def table2_estimate(run: dict) -> float:
+    """Wall time of the 179 trials from ``run`` (2 workers): its wall time plus the trials it did not run at
+    its mean trial wall time over the 2 workers (a run's start-up is paid once, not per trial)."""
+    return run["wall_s"] + max(PAPER_TRIALS - run["trials"], 0) * run["mean_trial_s"] / 2
+
+
 def external_cluster(port: int, workers: int) -> list[subprocess.Popen]:
     """A ``dask scheduler`` on 127.0.0.1:``port`` and ``workers`` single-threaded ``dask worker`` processes."""
     dask = str(Path(sys.executable).with_name("dask"))
@@ -91,19 +100,22 @@ def measure_external(lattices: int, workers: int = 2) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--lattices", type=int, default=16, help="trials per measurement")
+    parser.add_argument("--table2", action="store_true", help="also run the 179 trials on 2 local workers")
     args = parser.parse_args()
     runs = {str(w): measure(Execution(workers=w, progress=False), args.lattices) for w in (1, 2)}
     external = measure_external(args.lattices)
-    rate2 = runs["2"]["trials_per_s"]
+    estimate = table2_estimate(runs["2"])
+    measured = {"table2": measure(Execution(workers=2, progress=False), PAPER_TRIALS)} if args.table2 else {}
     result = {
         "trials_per_s": {w: round(r["trials_per_s"], 4) for w, r in runs.items()},
         "trials_per_s_external_2": round(external["trials_per_s"], 4),
-        "table2_estimated_s": round(PAPER_TRIALS / rate2, 1),
+        "table2_estimated_s": round(estimate, 1),
+        **({"table2_measured_s": measured["table2"]["wall_s"]} if measured else {}),
         "table2_steady_state_s": round(PAPER_TRIALS * runs["2"]["mean_trial_s"] / 2, 1),
         "table2_cpu_s": round(PAPER_TRIALS * runs["2"]["mean_cpu_s"] / 2, 1),
         "target_s": TARGET_S,
-        "target_met": PAPER_TRIALS / rate2 <= TARGET_S,
-        "runs": {**runs, "external_2": external},
+        "target_met": estimate <= TARGET_S,
+        "runs": {**runs, "external_2": external, **measured},
         "what": "ga-genes narrow range, 5 gene sets, SPEA2 30x30, surrogate; per trial: ring + surrogate build "
                 "(mean_model_s) and 5 GA runs; local wall time includes cluster start-up",
         "machine": machine(),

@@ -74,7 +74,7 @@ OVERRIDES: dict[str, tuple[str | None, str]] = {
     "tuner study ga-range --seeded --initial concentrated": (None, "a variant of the ga-range line run above"),
     "tuner study ga-range --model full --factors 1,10 --lattices 6 --table-lattices 0 --suspect-lattices 0": (
         None, "a variant of the ga-range line run above, on the full ring (minutes)"),
-    ".venv/bin/python bench/studies.py --lattices 16": (None, "the benchmark: three Dask clusters, minutes"),
+    ".venv/bin/python bench/studies.py --lattices 16 --table2": (None, "the benchmark: three Dask clusters, minutes"),
 }
 
 
