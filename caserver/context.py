@@ -7,13 +7,15 @@
   one TCP send, instead of one send (and one client wake-up) per response;
   that cut the time a burst of 81 puts takes to confirm by about 10% here.
 * A value update is serialised once per data type and count for all the
-  subscribers of a channel, not once per subscriber: with 100 monitoring
-  clients caproto built (and validated) 100 identical payloads for every
-  update, most of a server's time under that load.  Each subscriber still
-  gets its own response (its subscription id in the header), queued with
-  caproto's backlog rule (the newest updates kept); subscriptions with a
-  channel filter, and circuits whose client turned events off, take caproto's
-  own path.
+  subscribers of a channel, not once per subscriber, and written straight into
+  each subscriber's corked send: with 100 monitoring clients, caproto's own
+  path (a payload built and validated per subscriber, a queue, a ``wait_for``
+  task and a protocol check per response) took most of a server's time.  While
+  a client's transport is above its high-water mark, only the newest update of
+  each of its subscriptions is held back and sent once the transport drains
+  (caproto's rule too: new news before old), so a slow client neither blocks
+  the others nor is flooded.  Subscriptions with a channel filter, and circuits
+  whose client turned events off, take caproto's own path.
 * caproto's "High load" warning, logged for every batch of every circuit
   (thousands of lines a minute with 100 clients, each costing the event loop),
   is logged once per :data:`HIGH_LOAD_LOG_PERIOD`, with the number left out.
@@ -25,8 +27,6 @@ import asyncio
 import logging
 import socket
 import time
-import weakref
-from collections import deque
 from typing import Any
 
 import caproto as ca
@@ -70,57 +70,114 @@ class CorkedCircuit(VirtualCircuit):
     """A server circuit that sends the responses of one event-loop pass together.
 
     Back-pressure is kept: a response waits for the transport to drain when
-    its buffer is above the high-water mark, as caproto's own send does.
+    its buffer is above the high-water mark, as caproto's own send does; a
+    monitor update given to :meth:`send_update` never waits (see there).
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._corked: list[bytes] = []
+        self._corked_bytes = 0
         self._flush_handle: asyncio.Handle | None = None
+        #: the newest held-back update of each subscription (id: sub_spec, sub, bytes), in arrival order
+        self._held: dict[int, tuple[Any, Any, bytes]] = {}
+        self._releasing: asyncio.Task | None = None
 
     async def _send_buffers(self, *buffers: bytes) -> None:
         writer = self.client.writer
         if writer.is_closing():
             raise ConnectionResetError("circuit closed")
-        self._corked.extend(buffers)
+        self._cork(b"".join(buffers))
+        await writer.drain()
+
+    def _cork(self, data: bytes) -> None:
+        self._corked.append(data)
+        self._corked_bytes += len(data)
         if self._flush_handle is None:
             self._flush_handle = asyncio.get_running_loop().call_soon(self._flush)
-        await writer.drain()
 
     def _flush(self) -> None:
         self._flush_handle = None
-        data, self._corked = b"".join(self._corked), []
+        data, self._corked, self._corked_bytes = b"".join(self._corked), [], 0
         if data and not self.client.writer.is_closing():
             self.client.writer.write(data)
 
+    def _congested(self) -> bool:
+        transport = self.client.writer.transport
+        return transport.get_write_buffer_size() + self._corked_bytes > transport.get_write_buffer_limits()[1]
+
+    def send_update(self, sub_spec: Any, sub: Any, data: bytes) -> None:
+        """Send the monitor update ``data`` (a whole ``EventAddResponse``) of ``sub`` with this pass's
+        responses; while the transport is congested, hold it instead, replacing the subscription's
+        older held update, until the transport drains (updates of one subscription never overtake)."""
+        if self.client.writer.is_closing():
+            return
+        if not self._held and not self._congested():
+            self._cork(data)
+            return
+        self._held.pop(sub.subscriptionid, None)
+        self._held[sub.subscriptionid] = (sub_spec, sub, data)
+        if self._releasing is None:
+            self._releasing = asyncio.get_running_loop().create_task(self._release_held())
+
+    async def _release_held(self) -> None:
+        """Send the held updates once the transport has drained; those of subscriptions cancelled
+        meanwhile are dropped, those arriving after the client turned events off are resent by caproto
+        when it turns them on again."""
+        writer = self.client.writer
+        try:
+            while self._held:
+                await asyncio.sleep(0)  # let the corked bytes reach the transport first
+                await writer.drain()
+                if writer.is_closing():
+                    break
+                held, self._held = self._held, {}
+                live = self.circuit.event_add_commands
+                for subscriptionid, (sub_spec, sub, data) in held.items():
+                    if subscriptionid not in live:
+                        continue
+                    if self.events_on.is_set():
+                        self._cork(data)
+                    else:
+                        resend = self.subscriptions_to_resend.setdefault(sub_spec, [])
+                        if sub not in resend:
+                            resend.append(sub)
+        except (ConnectionError, OSError):
+            pass  # the circuit is gone; caproto cleans up its subscriptions
+        finally:
+            self._held.clear()
+            self._releasing = None
+
 
 class SharedUpdate:
-    """One channel update's ``EventAddResponse`` payloads, serialised once per (data type, count).
+    """One channel update's ``EventAddResponse`` bytes, serialised once per (data type, count).
 
     Args:
         metadata: the DBR metadata of the update (shared by every subscriber of the data type).
         values: the update's values.
     """
 
+    #: Offset of the subscription id (``parameter2``) in a CA header, plain or extended.
+    SUBSCRIPTION_ID = slice(12, 16)
+
     def __init__(self, metadata: Any, values: Any) -> None:
         self.metadata, self.values = metadata, values
-        self._first: dict[tuple[int, int], ca.EventAddResponse] = {}
+        self._parts: dict[tuple[int, int], tuple[bytes, bytes]] = {}
 
-    def response(self, sub: Any) -> ca.EventAddResponse:
-        """The response for subscription ``sub``: the first of its kind built by caproto, the others
-        sharing its payload buffers with a header of their own."""
+    def data(self, sub: Any) -> bytes:
+        """The response for subscription ``sub``: built (and validated) by caproto for the first
+        subscriber of its data type and count, the others' the same bytes with their own id."""
         count = sub.data_count or len(self.values)
         key = (int(sub.data_type), count)
-        first = self._first.get(key)
-        if first is None:
+        parts = self._parts.get(key)
+        if parts is None:
             values = self.values if count == len(self.values) else self.values[:count]
-            first = self._first[key] = sub.channel.subscribe(
-                data=values, metadata=self.metadata, data_type=sub.data_type, data_count=count,
-                subscriptionid=sub.subscriptionid, status=1)
-            return first
-        header = type(first.header).from_buffer_copy(first.header)
-        header.parameter2 = sub.subscriptionid
-        return ca.EventAddResponse.from_components(header, *first.buffers)
+            first = sub.channel.subscribe(data=values, metadata=self.metadata, data_type=sub.data_type,
+                                          data_count=count, subscriptionid=sub.subscriptionid, status=1)
+            raw = bytes(first.header) + b"".join(bytes(b) for b in first.buffers)
+            parts = self._parts[key] = (raw[: self.SUBSCRIPTION_ID.start], raw[self.SUBSCRIPTION_ID.stop :])
+        head, tail = parts
+        return head + sub.subscriptionid.to_bytes(4, "big") + tail
 
 
 class FanOutContext(Context):
@@ -142,36 +199,13 @@ class FanOutContext(Context):
         await super().tcp_handler(client, addr)
 
     async def _subscription_queue_iteration(self, sub_specs, metadata, values, flags, sub):
-        if sub is not None:  # the first update of a new subscription, for it alone
-            await super()._subscription_queue_iteration(sub_specs, metadata, values, flags, sub)
-            return
         update = SharedUpdate(metadata, values)
         for sub_spec in sub_specs:
-            for each in tuple(self.subscriptions[sub_spec]):
+            # a given ``sub``: the first update of a new subscription, or one resent when events came on
+            for each in ((sub,) if sub is not None else tuple(self.subscriptions[sub_spec])):
                 if (sub_spec.channel_filter == each.channel_filter == NO_FILTER
                         and each.circuit.events_on.is_set()):
-                    await self._queue_update(sub_spec, each, update.response(each))
+                    each.circuit.send_update(sub_spec, each, update.data(each))
                 else:
                     await self._subscription_queue_send(sub_spec, each, metadata=metadata, values=values,
                                                         flags=flags)
-
-    @staticmethod
-    async def _queue_update(sub_spec: Any, sub: Any, command: ca.EventAddResponse) -> None:
-        """Queue ``command`` on its circuit as caproto's asyncio server does: a subscription keeps its
-        newest ``max_subscription_backlog`` updates (an older one still queued is dropped unsent), an
-        update dropped while the client has events off is sent again when it turns them on, and a
-        full circuit queue makes the update wait."""
-        circuit = sub.circuit
-        backlog = circuit.unexpired_updates.get(sub.subscriptionid)
-        if backlog is None:
-            backlog = circuit.unexpired_updates[sub.subscriptionid] = deque(
-                maxlen=sub.db_entry.max_subscription_backlog)
-        backlog.append(command)
-
-        def dropped(_: Any) -> None:
-            if not circuit.events_on.is_set():
-                resend = circuit.subscriptions_to_resend.setdefault(sub_spec, [])
-                if sub not in resend:
-                    resend.append(sub)
-
-        await circuit.subscription_queue.put(weakref.ref(command, dropped))  # waits while the queue is full

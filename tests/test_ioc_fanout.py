@@ -2,16 +2,21 @@
 
 A :class:`~iocsim.servers.caproto.context.SimContext` runs in this process on a loopback port; caproto's
 threading client subscribes to one channel several times, with two data types and a deadband filter,
-and every subscriber must receive every update with the right value, metadata and subscription.
+and every subscriber must receive every update with the right value, metadata and subscription.  A
+client that stops reading gets the newest value when it reads again, and holds up nobody meanwhile.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import socket
 import threading
 import time
 
 import pytest
+import caproto as ca
+import numpy as np
 from caproto import ChannelDouble, ChannelType
 from caproto._circuit import ServerChannel
 from caproto.threading.client import Context as ClientContext
@@ -23,22 +28,32 @@ SUBSCRIBERS = 6
 PV = "FANOUT:VALUE"
 
 
-@pytest.fixture()
-def served():
-    """(channel, loop) of a SimContext serving one double PV; stopped afterwards."""
-    channel = ChannelDouble(value=0.0, units="mA", precision=3)
-    sockets = bind_tcp(["127.0.0.1"], take_port())
+@contextlib.contextmanager
+def serving(pvdb: dict):
+    """Port and event loop of a SimContext serving ``pvdb`` from a thread; stopped afterwards."""
+    port = take_port()
+    sockets = bind_tcp(["127.0.0.1"], port)
     loop = asyncio.new_event_loop()
 
     async def serve() -> None:
-        await SimContext({PV: channel}, sockets).run()
+        await SimContext(pvdb, sockets).run()
 
     task = loop.create_task(serve())
     thread = threading.Thread(target=loop.run_until_complete, args=(task,), daemon=True)
     thread.start()
-    yield channel, loop
-    loop.call_soon_threadsafe(task.cancel)
-    thread.join(10)
+    try:
+        yield port, loop
+    finally:
+        loop.call_soon_threadsafe(task.cancel)
+        thread.join(10)
+
+
+@pytest.fixture()
+def served():
+    """(channel, loop) of a SimContext serving one double PV."""
+    channel = ChannelDouble(value=0.0, units="mA", precision=3)
+    with serving({PV: channel}) as (_, loop):
+        yield channel, loop
 
 
 def _wait(condition, timeout: float = 10.0) -> None:
@@ -121,3 +136,75 @@ def test_caproto_high_load_warnings_are_summarised(monkeypatch):
     now[0] += context.HIGH_LOAD_LOG_PERIOD
     shown = record(batch)
     assert summary.filter(shown) and shown.msg.endswith("(5 more such warnings not shown)")
+
+
+class RawSubscriber:
+    """A CA client on a bare socket with a small receive buffer, that reads only when told to."""
+
+    def __init__(self, port: int, name: str) -> None:
+        deadline = time.monotonic() + 10.0
+        while True:  # the server listens once its loop has started
+            self.sock = socket.socket()
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+            try:
+                self.sock.connect(("127.0.0.1", port))
+                break
+            except ConnectionRefusedError:
+                self.sock.close()
+                assert time.monotonic() < deadline, "the server never listened"
+                time.sleep(0.05)
+        self.circuit = ca.VirtualCircuit(ca.CLIENT, ("127.0.0.1", port), 0)
+        self._send(ca.VersionRequest(priority=0, version=13), ca.HostNameRequest("raw"),
+                   ca.ClientNameRequest("raw"))
+        self.channel = ca.ClientChannel(name, self.circuit)
+        self._send(self.channel.create())
+        self.read_until(lambda: self.channel.states[ca.CLIENT] is ca.CONNECTED)
+        self.updates: list[np.ndarray] = []
+        self._send(self.channel.subscribe(data_type=ChannelType.DOUBLE))
+
+    def _send(self, *commands) -> None:
+        self.sock.sendall(b"".join(self.circuit.send(*commands)))
+
+    def read_until(self, done, timeout: float = 20.0) -> None:
+        """Read and process responses until ``done()`` holds."""
+        self.sock.settimeout(0.5)
+        deadline = time.monotonic() + timeout
+        while not done():
+            assert time.monotonic() < deadline, "the raw client did not get what it waited for"
+            try:
+                data = self.sock.recv(1 << 20)
+            except TimeoutError:
+                continue
+            commands, _ = self.circuit.recv(data)
+            for command in commands:
+                self.circuit.process_command(command)
+                if isinstance(command, ca.EventAddResponse) and command.data_count:
+                    self.updates.append(np.array(command.data, dtype=float))
+
+
+def test_a_client_that_stops_reading_gets_the_newest_value_and_holds_up_nobody():
+    length, writes = 20000, 200  # 160 kB per update: the stalled client's transport fills in a few
+    channel = ChannelDouble(value=np.zeros(length), max_length=length)
+    with serving({"FANOUT:ARRAY": channel}) as (port, loop):
+        stalled = RawSubscriber(port, "FANOUT:ARRAY")
+        stalled.read_until(lambda: len(stalled.updates) == 1)  # its first value, then it stops reading
+        reader = ClientContext()
+        got: list[float] = []
+        callbacks = [lambda sub, response: got.append(float(response.data[0]))]
+        try:
+            reader.get_pvs("FANOUT:ARRAY", timeout=5.0)[0].subscribe(data_type=ChannelType.DOUBLE).add_callback(
+                callbacks[0])
+            _wait(lambda: got == [0.0])
+            for k in range(1, writes + 1):
+                asyncio.run_coroutine_threadsafe(channel.write(np.full(length, float(k))), loop).result(5)
+            _wait(lambda: got and got[-1] == writes)  # the reading client is not held up by the stalled one
+            stalled.read_until(lambda: stalled.updates and stalled.updates[-1][0] == writes)
+            time.sleep(0.5)
+            stalled.read_until(lambda: True)
+            firsts = [float(u[0]) for u in stalled.updates]
+            assert firsts == sorted(firsts), "updates of one subscription overtook each other"
+            assert firsts[-1] == writes and np.all(stalled.updates[-1] == writes)
+            assert len(firsts) < writes / 2, f"{len(firsts)} updates kept for a client that did not read"
+        finally:
+            reader.disconnect()
+            stalled.sock.close()
