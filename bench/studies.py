@@ -105,21 +105,22 @@ def main() -> None:
     runs = {str(w): measure(Execution(workers=w, progress=False), args.lattices) for w in (1, 2)}
     external = measure_external(args.lattices)
     estimate = table2_estimate(runs["2"])
-    measured = {"table2": measure(Execution(workers=2, progress=False), PAPER_TRIALS)} if args.table2 else {}
     result = {
         "trials_per_s": {w: round(r["trials_per_s"], 4) for w, r in runs.items()},
         "trials_per_s_external_2": round(external["trials_per_s"], 4),
         "table2_estimated_s": round(estimate, 1),
-        **({"table2_measured_s": measured["table2"]["wall_s"]} if measured else {}),
         "table2_steady_state_s": round(PAPER_TRIALS * runs["2"]["mean_trial_s"] / 2, 1),
         "table2_cpu_s": round(PAPER_TRIALS * runs["2"]["mean_cpu_s"] / 2, 1),
         "target_s": TARGET_S,
         "target_met": estimate <= TARGET_S,
-        "runs": {**runs, "external_2": external, **measured},
+        "runs": {**runs, "external_2": external},
         "what": "ga-genes narrow range, 5 gene sets, SPEA2 30x30, surrogate; per trial: ring + surrogate build "
                 "(mean_model_s) and 5 GA runs; local wall time includes cluster start-up",
         "machine": machine(),
     }
+    if args.table2:
+        table2 = result["runs"]["table2"] = measure(Execution(workers=2, progress=False), PAPER_TRIALS)
+        result["table2_measured_s"] = table2["wall_s"]
     emit(result, "studies")
 
 

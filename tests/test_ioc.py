@@ -298,7 +298,8 @@ def test_a_bad_server_port_exits_with_an_error_naming_the_variable(value):
     env = dict(ioc_env(free_port()), EPICS_CA_SERVER_PORT=value)
     result = subprocess.run(iocsim_command(), env=env, capture_output=True, text=True, timeout=60)
     assert result.returncode == 2, result.stderr
-    assert "EPICS_CA_SERVER_PORT" in result.stderr and value.lstrip("x") in result.stderr
+    shown = value if value.isdigit() else repr(value)  # the value as the message quotes it
+    assert "EPICS_CA_SERVER_PORT" in result.stderr and f"got {shown}" in result.stderr
     assert "Traceback" not in result.stderr
 
 
