@@ -28,10 +28,15 @@ SUBSCRIBERS = 6
 PV = "FANOUT:VALUE"
 
 
+@pytest.fixture(scope="session")
+def fanout_port() -> int:
+    """This worker's port for this module's servers: they run one at a time, so they share it."""
+    return take_port()
+
+
 @contextlib.contextmanager
-def serving(pvdb: dict):
-    """Port and event loop of a SimContext serving ``pvdb`` from a thread; stopped afterwards."""
-    port = take_port()
+def serving(pvdb: dict, port: int):
+    """Event loop of a SimContext serving ``pvdb`` on ``port`` from a thread; stopped afterwards."""
     sockets = bind_tcp(["127.0.0.1"], port)
     loop = asyncio.new_event_loop()
 
@@ -42,17 +47,17 @@ def serving(pvdb: dict):
     thread = threading.Thread(target=loop.run_until_complete, args=(task,), daemon=True)
     thread.start()
     try:
-        yield port, loop
+        yield loop
     finally:
         loop.call_soon_threadsafe(task.cancel)
         thread.join(10)
 
 
 @pytest.fixture()
-def served():
+def served(fanout_port):
     """(channel, loop) of a SimContext serving one double PV."""
     channel = ChannelDouble(value=0.0, units="mA", precision=3)
-    with serving({PV: channel}) as (_, loop):
+    with serving({PV: channel}, fanout_port) as loop:
         yield channel, loop
 
 
@@ -182,11 +187,11 @@ class RawSubscriber:
                     self.updates.append(np.array(command.data, dtype=float))
 
 
-def test_a_client_that_stops_reading_gets_the_newest_value_and_holds_up_nobody():
+def test_a_client_that_stops_reading_gets_the_newest_value_and_holds_up_nobody(fanout_port):
     length, writes = 20000, 200  # 160 kB per update: the stalled client's transport fills in a few
     channel = ChannelDouble(value=np.zeros(length), max_length=length)
-    with serving({"FANOUT:ARRAY": channel}) as (port, loop):
-        stalled = RawSubscriber(port, "FANOUT:ARRAY")
+    with serving({"FANOUT:ARRAY": channel}, fanout_port) as loop:
+        stalled = RawSubscriber(fanout_port, "FANOUT:ARRAY")
         stalled.read_until(lambda: len(stalled.updates) == 1)  # its first value, then it stops reading
         reader = ClientContext()
         got: list[float] = []
