@@ -17,7 +17,7 @@ from scipy import stats
 
 from iocsim.physics.vbsm import VBSMNoise
 from tests.fixtures.ca_ports import free_port
-from tests.fixtures.ioc import SERVERS, ioc_env, iocsim_command, put_status, stop_ioc_process
+from tests.fixtures.ioc import SERVERS, ioc_env, iocsim_command, put_status, stop_ioc_process, wait_ready
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -285,6 +285,19 @@ def test_a_second_ioc_on_a_served_port_refuses_to_start(ioc):
     assert result.returncode == 3
     assert str(ioc.port) in result.stderr
     assert get(ioc.sim("TOKEN")) == ioc.token
+
+
+def test_a_ready_line_that_arrives_with_the_line_before_it_is_seen():
+    # EPICS base prints "iocRun: All initialization complete" just before the ready line; when both came
+    # in one read, select() and readline() left the ready line in the buffer and waited out the timeout
+    script = "import sys, time; sys.stdout.write('iocRun: done\\niocsim ready here\\n'); sys.stdout.flush(); time.sleep(60)"
+    process = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                               text=True, start_new_session=True)
+    try:
+        line, output = wait_ready(process, timeout=30)
+    finally:
+        stop_ioc_process(process)
+    assert line == "iocsim ready here\n" and output == ["iocRun: done\n", line]
 
 
 def test_bad_arguments_exit_with_a_clear_error():
