@@ -256,7 +256,7 @@ def test_a_clamped_setpoint_holds_another_value_than_written_and_completes(ioc, 
     assert put_status(sp, target) == dbr.ECA_NORMAL  # as an ao record clamping a put: no error
     held = get(sp)
     assert held == pytest.approx(initial[3], abs=1e-3) and held != pytest.approx(target)
-    assert get(rb) == pytest.approx(held)
+    assert_readback(ioc, rb, held)
     if ioc.server == "epics":  # EPICS base clamps, at the narrowed drive limits
         assert get(f"{sp}.DRVH") == pytest.approx(initial[3], abs=1e-3)
     put(ioc.sim("CLEAR_FAULTS"), "CLEAR")
