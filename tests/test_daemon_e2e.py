@@ -13,6 +13,7 @@ import time
 import numpy as np
 import pytest
 
+from tests.fixtures.ca_client import caget
 from tests.fixtures.daemon import read_setpoints
 from tests.fixtures.ioc import SERVERS
 from tuner.daemon.journal import list_runs, load_run, unfinished_runs
@@ -31,7 +32,7 @@ def ca(machine_ioc):
     import epics
 
     def get(name, **kw):
-        return epics.caget(name, use_monitor=False, timeout=5, connection_timeout=30, **kw)
+        return caget(name, use_monitor=False, **kw)
 
     class Operator:
         def tuner(self, suffix, as_string=True):

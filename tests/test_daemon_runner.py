@@ -18,6 +18,7 @@ import epics
 import numpy as np
 import pytest
 
+from tests.fixtures.ca_client import caget
 from tests.fixtures.daemon import SETPOINTS, daemon_config, machine_pvs, reset_setpoints
 from tests.fixtures.ioc import spare_config, start_ioc, stop_ioc_process
 from tuner.daemon.core import Command, State
@@ -88,7 +89,7 @@ class Worker:
 
 
 def setpoints() -> np.ndarray:
-    return np.array([epics.caget(n, use_monitor=False, timeout=5) for n in SETPOINTS], dtype=float)
+    return np.array([caget(n, use_monitor=False) for n in SETPOINTS], dtype=float)
 
 
 @pytest.fixture
@@ -424,13 +425,13 @@ def test_a_setpoint_the_epics_ioc_clamps_is_a_fault_naming_it(worker, ioc_ports,
         w.wait_state(State.PAUSED)
         message = w["MSG"]
         assert f"{prefix}VKICK:01:SP holds" in message and "after a write of" in message and "clamped" in message
-        held = epics.caget(f"{prefix}VKICK:01:SP", use_monitor=False, timeout=5)
+        held = caget(f"{prefix}VKICK:01:SP", use_monitor=False)
         run = load_run(w["ARCHIVE"])
         assert len(run.evaluations) == w["NEVAL"]
         assert all(abs(e["setpoints"][0] - held) > 1e-9 or abs(held - start) <= 0.5 for e in run.evaluations)
         w.command("ABORT")  # the initial setting lies within the narrowed limits
         w.wait_state(State.IDLE)
-        assert epics.caget(f"{prefix}VKICK:01:SP", use_monitor=False, timeout=5) == pytest.approx(start, abs=1e-9)
+        assert caget(f"{prefix}VKICK:01:SP", use_monitor=False) == pytest.approx(start, abs=1e-9)
     finally:
         stop_ioc_process(ioc.process)
 

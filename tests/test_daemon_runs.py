@@ -7,6 +7,7 @@ import time
 
 import pytest
 
+from tests.fixtures.ca_client import caget
 from tuner.daemon.journal import list_runs
 
 pytestmark = pytest.mark.timeout(300)
@@ -18,8 +19,7 @@ def op(ca_ports):
 
     class Operator:
         def get(self, suffix, as_string=False):
-            return epics.caget("TUNER:" + suffix, use_monitor=False, timeout=5, connection_timeout=30,
-                               as_string=as_string)
+            return caget("TUNER:" + suffix, use_monitor=False, as_string=as_string)
 
         def put(self, suffix, value):
             epics.caput("TUNER:" + suffix, value, wait=True, timeout=5)

@@ -16,6 +16,7 @@ from epics import dbr
 from scipy import stats
 
 from iocsim.physics.vbsm import VBSMNoise
+from tests.fixtures.ca_client import caget
 from tests.fixtures.ca_ports import free_port
 from tests.fixtures.ioc import SERVERS, ioc_env, iocsim_command, put_status, stop_ioc_process, wait_ready
 
@@ -23,7 +24,7 @@ pytestmark = pytest.mark.timeout(300)
 
 
 def get(name: str, **kwargs):
-    value = epics.caget(name, use_monitor=False, timeout=5.0, **kwargs)
+    value = caget(name, use_monitor=False, **kwargs)
     assert value is not None, f"no answer from {name}"
     return value
 
