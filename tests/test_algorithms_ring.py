@@ -38,12 +38,17 @@ def tune(opt, model, knobs, rng, budget):
         model.set_correctors(start)
 
 
+def starting_point(model, rng: np.random.Generator) -> tuple[float, float]:
+    """The model's beam size now and the spread of ten measurements of it [m]."""
+    s0 = model.beam_size()
+    vbsm = VBSMNoise()
+    return s0, float(np.std([measure_beam_size(lambda n: vbsm.sample(rng, s0, n)).mean for _ in range(10)], ddof=1))
+
+
 def test_rcds_reduces_the_ring_beam_size(knobs_surrogate, ring_knobs):
     model, knobs = knobs_surrogate, ring_knobs.subset(8)
     rng = np.random.default_rng(21)
-    s0 = model.beam_size()
-    vbsm = VBSMNoise()
-    noise = np.std([measure_beam_size(lambda n: vbsm.sample(rng, s0, n)).mean for _ in range(10)], ddof=1)
+    s0, noise = starting_point(model, rng)
     problem = Problem.symmetric(search_box(model, knobs))
     x0 = np.zeros(8)
     size_rcds, used = tune(RCDS(problem, x0, noise=noise, max_eval=200), model, knobs, rng, 250)
@@ -54,9 +59,7 @@ def test_rcds_reduces_the_ring_beam_size(knobs_surrogate, ring_knobs):
 def test_bo_reduces_the_ring_beam_size(knobs_surrogate, ring_knobs):
     model, knobs = knobs_surrogate, ring_knobs.subset(8)
     rng = np.random.default_rng(22)
-    s0 = model.beam_size()
-    vbsm = VBSMNoise()
-    noise = np.std([measure_beam_size(lambda n: vbsm.sample(rng, s0, n)).mean for _ in range(10)], ddof=1)
+    s0, noise = starting_point(model, rng)
     opt = BO(Problem.symmetric(search_box(model, knobs)), np.zeros(8), noise=noise, rng=np.random.default_rng(23),
              max_eval=30)
     size_bo, used = tune(opt, model, knobs, rng, 30)
