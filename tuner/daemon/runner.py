@@ -440,22 +440,19 @@ class Runner:
             self.publish(**said, STATE=decision.state, FAULTS=self.core.faults)
 
     def _act(self, action: Action) -> None:
-        if action is Action.BEGIN_RUN:
-            self._begin()
-        elif action is Action.RESUME_RUN:
-            self._resume_run()
-        elif action is Action.END_RUN:
-            self._end()
-        elif action is Action.ABORT_RUN:
-            self._abort()
-        elif action is Action.RESTORE_INITIAL:
-            self._restore()
-        elif action is Action.APPLY_BEST:
-            self._apply_best()
-        elif action is Action.DISCARD_RUN:
-            self._discard()
-        elif action is Action.SAFE_STOP:
-            self._close_run("FAULT")
+        if action in (Action.STEP, Action.HOLD):
+            return  # the worker evaluates while the state is RUNNING: nothing to do at the transition
+        carry_out = {
+            Action.BEGIN_RUN: self._begin,
+            Action.RESUME_RUN: self._resume_run,
+            Action.END_RUN: self._end,
+            Action.ABORT_RUN: self._abort,
+            Action.RESTORE_INITIAL: self._restore,
+            Action.APPLY_BEST: self._apply_best,
+            Action.DISCARD_RUN: self._discard,
+            Action.SAFE_STOP: lambda: self._close_run("FAULT"),
+        }
+        carry_out[action]()
 
     def _take_prepared(self) -> Prepared:
         prepared, self._prepared = self._prepared, None
