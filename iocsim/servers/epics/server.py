@@ -49,6 +49,7 @@ from iocsim.model.machine import (
     MachineServer,
     SimMachine,
 )
+from iocsim.servers.epics import thread_states
 
 log = logging.getLogger(__name__)
 
@@ -87,6 +88,7 @@ class LoopDispatcher:
 
     def __call__(self, func: Callable, func_args: tuple = (), completion: Callable | None = None,
                  completion_args: tuple = ()) -> None:
+        thread_states.keep()  # called on the put's EPICS thread: its next puts need no new thread state
         at_once = getattr(func, "at_once", None)
         if at_once is not None and at_once(*func_args):
             record = completion_args[0]  # softioc hands the record being processed to its completion
