@@ -3,8 +3,9 @@
 An EPICS timer queue's thread stands in for rsrv's CAS-client thread: a thread Python did not start,
 calling Python through a ctypes callback again and again.  A ``threading.local`` value set in one call
 survives to the next only if the thread's Python state lives between the calls; once the thread ends,
-the state it kept is released.  Each probe runs in a fresh interpreter, so that EPICS base's libCom
-(from ``epicscorelibs``) never shares a process with pyepics' own.
+the state it kept is released.  EPICS' callback threads are reached through ``callbackRequest`` in a
+running IOC.  Each probe runs in a fresh interpreter, so that EPICS base's libCom (from
+``epicscorelibs``) never shares a process with pyepics' own.
 """
 
 from __future__ import annotations
@@ -65,8 +66,40 @@ def probe(keep: bool) -> None:
     print(json.dumps({"seen": seen, "kept_during": during, "kept_after": thread_states.kept()}))
 
 
-def _run_probe(keep: bool) -> dict:
-    code = f"from tests.test_epics_thread_states import probe; probe({keep})"
+def probe_callback_threads() -> None:
+    """Start an IOC without records, keep the callback threads' states, then send the low-priority
+    thread two callbacks: the first sets a thread-local, the second reports what it finds there; print
+    the kept count and the finding as JSON."""
+    from softioc import asyncio_dispatcher, builder, softioc
+
+    from iocsim.servers.epics import thread_states
+
+    builder.LoadDatabase()
+    softioc.iocInit(asyncio_dispatcher.AsyncioDispatcher(), enable_pva=False)
+    thread_states.keep_on_callback_threads()
+    deadline = time.monotonic() + 10.0
+    while thread_states.kept() < len(thread_states.CALLBACK_PRIORITIES) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    local, seen, done = threading.local(), [], threading.Event()
+
+    def first(_callback: int | None) -> None:
+        local.mark = "set by the first callback"
+
+    def second(_callback: int | None) -> None:
+        seen.append(getattr(local, "mark", None))
+        done.set()
+
+    hooks = [thread_states._CALLBACK(first), thread_states._CALLBACK(second)]
+    requests = [thread_states._Callback(hook, 0, None, None) for hook in hooks]
+    for request in requests:  # one low-priority thread, whose queue runs them in order
+        assert thread_states.dbCore.callbackRequest(ctypes.byref(request)) == 0
+    done.wait(10.0)
+    print(json.dumps({"kept": thread_states.kept(), "seen": seen}), flush=True)
+
+
+def _run_probe(keep: bool | None) -> dict:
+    call = "probe_callback_threads()" if keep is None else f"probe({keep})"
+    code = f"from tests.test_epics_thread_states import probe, probe_callback_threads; {call}"
     result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     return json.loads(result.stdout.strip().splitlines()[-1])
@@ -83,3 +116,9 @@ def test_a_kept_state_lives_between_callbacks_and_is_released_when_its_thread_en
     assert found["seen"] == [None, "set in the first call", "set in the first call"]
     assert found["kept_during"] == 1
     assert found["kept_after"] == 0
+
+
+def test_every_callback_thread_of_an_ioc_keeps_its_state_once_asked() -> None:
+    found = _run_probe(keep=None)
+    assert found["kept"] == 3  # the low, medium and high priority threads
+    assert found["seen"] == ["set by the first callback"]

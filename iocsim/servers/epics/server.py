@@ -347,6 +347,7 @@ class EpicsIOC(MachineServer):
             Com.asTrapWriteRegisterListener(self._listener)
         builder.LoadDatabase()
         softioc.iocInit(LoopDispatcher(loop), enable_pva=False)
+        thread_states.keep_on_callback_threads()
         os.unlink(path)  # asInit has read it
 
     # ----------------------------------------------------------------- Publisher

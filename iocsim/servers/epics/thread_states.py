@@ -8,7 +8,10 @@ setpoint that was most of the put's cost: 81 puts took 11 ms, 7.5 ms with the
 thread state kept.  :func:`keep` takes one more ``PyGILState_Ensure`` on the
 calling thread, so that its state outlives the callback, and registers the
 matching release with ``epicsAtThreadExit``: a thread that ends (the circuit of
-a client that disconnects) takes its state with it.
+a client that disconnects) takes its state with it.  EPICS' callback threads,
+which process the Python input records (readbacks, VBSM, BPMs), run no code of
+ours to call it from: :func:`keep_on_callback_threads` sends each one a callback
+that does.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from __future__ import annotations
 import ctypes
 import threading
 
-from epicscorelibs.ioc import Com
+from epicscorelibs.ioc import Com, dbCore
 
 _ensure = ctypes.pythonapi.PyGILState_Ensure
 _ensure.argtypes = ()
@@ -59,3 +62,37 @@ def keep() -> None:
 def kept() -> int:
     """Number of threads whose Python thread state is kept now."""
     return len(_held)
+
+
+_CALLBACK = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
+
+
+class _Callback(ctypes.Structure):
+    """EPICS base's ``epicsCallback`` (callback.h)."""
+
+    _fields_ = [("callback", _CALLBACK), ("priority", ctypes.c_int), ("user", ctypes.c_void_p),
+                ("timer", ctypes.c_void_p)]
+
+
+dbCore.callbackRequest.argtypes = (ctypes.POINTER(_Callback),)
+dbCore.callbackRequest.restype = ctypes.c_long
+
+#: The callback threads' priorities (callback.h: priorityLow, priorityMedium, priorityHigh).
+CALLBACK_PRIORITIES = (0, 1, 2)
+_keep_hook = _CALLBACK(lambda _callback: keep())
+_requests: list[_Callback] = []  # kept: the callback queues hold only pointers
+
+
+def keep_on_callback_threads() -> None:
+    """Ask the callback thread of each priority to :func:`keep` its state (after ``iocInit``).
+
+    With ``callbackParallelThreads`` above 1 a priority has several threads; one of them is reached.
+
+    Raises:
+        RuntimeError: a request was refused (callbacks not started: before ``iocInit``).
+    """
+    for priority in CALLBACK_PRIORITIES:
+        request = _Callback(_keep_hook, priority, None, None)
+        _requests.append(request)
+        if dbCore.callbackRequest(ctypes.byref(request)) != 0:
+            raise RuntimeError(f"callbackRequest refused the priority-{priority} request")
