@@ -57,6 +57,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -339,7 +340,7 @@ def measure(server: str, port: int, args: argparse.Namespace) -> dict:
     return figures
 
 
-def _reconnect(ioc: RunningIOC, launch, start: dict, pvs: list) -> tuple[float, RunningIOC]:
+def _reconnect(ioc: RunningIOC, launch: Callable[..., RunningIOC], start: dict, pvs: list) -> tuple[float, RunningIOC]:
     """Kill the IOC, start it again on its port, return (seconds until ``pvs`` are connected, new IOC)."""
     os.killpg(ioc.process.pid, signal.SIGKILL)
     ioc.process.wait()

@@ -89,7 +89,7 @@ def probe_callback_threads() -> None:
         seen.append(getattr(local, "mark", None))
         done.set()
 
-    hooks = [thread_states._CALLBACK(first), thread_states._CALLBACK(second)]
+    hooks = [thread_states._HOOK(first), thread_states._HOOK(second)]
     requests = [thread_states._Callback(hook, 0, None, None) for hook in hooks]
     for request in requests:  # one low-priority thread, whose queue runs them in order
         assert thread_states.dbCore.callbackRequest(ctypes.byref(request)) == 0

@@ -28,8 +28,9 @@ _release = ctypes.pythonapi.PyGILState_Release
 _release.argtypes = (ctypes.c_int,)
 _release.restype = None
 
-_EXIT_HOOK = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
-Com.epicsAtThreadExit.argtypes = (_EXIT_HOOK, ctypes.c_void_p)
+#: A C function of one pointer returning nothing: ``epicsAtThreadExit``'s hook and ``epicsCallback``'s.
+_HOOK = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
+Com.epicsAtThreadExit.argtypes = (_HOOK, ctypes.c_void_p)
 Com.epicsAtThreadExit.restype = ctypes.c_int
 
 #: The extra ``PyGILState_Ensure`` state of each thread that keeps its state, by thread ident.
@@ -43,7 +44,7 @@ def _on_exit(_arg: int | None) -> None:
         _release(state)
 
 
-_on_exit_hook = _EXIT_HOOK(_on_exit)  # kept: libCom holds only the pointer
+_on_exit_hook = _HOOK(_on_exit)  # kept: libCom holds only the pointer
 
 
 def keep() -> None:
@@ -64,13 +65,10 @@ def kept() -> int:
     return len(_held)
 
 
-_CALLBACK = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
-
-
 class _Callback(ctypes.Structure):
     """EPICS base's ``epicsCallback`` (callback.h)."""
 
-    _fields_ = [("callback", _CALLBACK), ("priority", ctypes.c_int), ("user", ctypes.c_void_p),
+    _fields_ = [("callback", _HOOK), ("priority", ctypes.c_int), ("user", ctypes.c_void_p),
                 ("timer", ctypes.c_void_p)]
 
 
@@ -79,7 +77,7 @@ dbCore.callbackRequest.restype = ctypes.c_long
 
 #: The callback threads' priorities (callback.h: priorityLow, priorityMedium, priorityHigh).
 CALLBACK_PRIORITIES = (0, 1, 2)
-_keep_hook = _CALLBACK(lambda _callback: keep())
+_keep_hook = _HOOK(lambda _callback: keep())
 _requests: list[_Callback] = []  # kept: the callback queues hold only pointers
 
 
