@@ -11,12 +11,19 @@ they also take its cores.  Two placements say which is which:
   it is for a slow client on the network: rsrv and caproto keep a subscription's newest updates.
 * ``"equal"``: each client in its own session, as if started from its own terminal on this host;
   with autogroup scheduling each then weighs as much as the whole IOC.
+
+Either way a client runs as an ordinary user's process: EPICS base gives its threads real-time
+priorities (``SCHED_FIFO``) whenever the process may, as root may, and then a client's CA threads
+would pre-empt every server thread that is not real-time, placement or not.  Each client is
+started without ``CAP_SYS_NICE`` and with ``RLIMIT_RTPRIO`` 0, as an operator's login has them.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
+import resource
 import shlex
 import signal
 import subprocess
@@ -36,7 +43,20 @@ def _lines(path: Path) -> int:
         return 0
 
 
-def _idle_scheduling() -> None:
+#: ``prctl`` option dropping a capability from the bounding set, and the capability (linux/prctl.h,
+#: linux/capability.h).
+PR_CAPBSET_DROP, CAP_SYS_NICE = 24, 23
+
+
+def _ordinary_user() -> None:
+    """In a client before it starts: no real-time priorities (see the module's text).  Dropping the
+    capability fails where it was never held (an unprivileged process), and that is what it wants."""
+    resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
+    ctypes.CDLL(None, use_errno=True).prctl(PR_CAPBSET_DROP, CAP_SYS_NICE, 0, 0, 0)
+
+
+def _idle_ordinary_user() -> None:
+    _ordinary_user()
     os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
 
 
@@ -62,7 +82,7 @@ class Monitors:
         if placement == "remote":  # one shell starts them all: one session, one autogroup, SCHED_IDLE inherited
             loop = f'for out in {" ".join(shlex.quote(out) for out in outputs)}; do "$@" >"$out" 2>&1 & done; wait'
             self._leaders = [subprocess.Popen(["/bin/sh", "-c", loop, "monitors", *command], env=env,
-                                              start_new_session=True, preexec_fn=_idle_scheduling)]
+                                              start_new_session=True, preexec_fn=_idle_ordinary_user)]
             with contextlib.suppress(OSError), open(f"/proc/{self._leaders[0].pid}/autogroup", "w") as group:
                 group.write("19")
         else:
@@ -70,7 +90,7 @@ class Monitors:
             for out in outputs:
                 with open(out, "w") as log:
                     self._leaders.append(subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT,
-                                                          start_new_session=True))
+                                                          start_new_session=True, preexec_fn=_ordinary_user))
 
     def wait_subscribed(self, timeout: float) -> int:
         """Wait until every client has printed a first value of each of its PVs (needs ``log_dir``), at
