@@ -48,6 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="EPICS access-security file (.acf) deciding who may write setpoints and SIM: controls")
     parser.add_argument("--audit", default=None, metavar="FILE",
                         help="append one JSON line per setpoint write received to FILE")
+    parser.add_argument("--cpu", type=int, default=None, metavar="N",
+                        help="run the server's threads on CPU N only and the model worker on the others "
+                             "(docs/iocsim.md, CPU placement)")
     parser.add_argument("-v", "--verbose", action="store_true", help="log caproto and model messages")
     return parser
 
@@ -139,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     interfaces = args.interface or ["127.0.0.1"]
     os.environ.setdefault("EPICS_CAS_AUTO_BEACON_ADDR_LIST", "NO")
     os.environ.setdefault("EPICS_CAS_BEACON_ADDR_LIST", " ".join(interfaces))
+    from iocsim import cpus
     from iocsim.model.access import OPEN_POLICY, AccessFileError, load_acf
     from iocsim.model.audit import AuditLog
     from iocsim.servers.ports import PortInUseError, bind_tcp
@@ -146,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         _check(args)
+        server_cpus, worker_cpus = cpus.split(args.cpu) if args.cpu is not None else (None, None)
         config = load_config(args.config)
         settings = load_settings(config["ioc"])
         policy = load_acf(args.access) if args.access else OPEN_POLICY
@@ -174,7 +179,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.parent_pid is not None:
         threading.Thread(target=_watch_parent, args=(args.parent_pid,), daemon=True, name="parent-watch").start()
     try:
-        model = ModelWorker(args.seed, args.state, config)
+        model = ModelWorker(args.seed, args.state, config, worker_cpus)
+        if server_cpus is not None:
+            cpus.pin_process(server_cpus)  # before the servers start their threads
         machine = SimMachine(model, settings, seed=args.seed, state=args.state, token=token,
                              settle_time=args.settle_time, vbsm_rate=args.rate)
         if args.server == "epics":

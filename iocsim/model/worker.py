@@ -17,6 +17,7 @@ import ctypes
 import io
 import logging
 import multiprocessing
+import os
 import signal
 import time
 from collections.abc import Awaitable, Callable
@@ -72,13 +73,15 @@ def _die_with_parent() -> None:
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
-def _build(seed: int, state: str, config: Any) -> None:
+def _build(seed: int, state: str, config: Any, cpus: set[int] | None) -> None:
     global _ring, _bpm_rng
     # Shutdown is the IOC's job: a Ctrl-C or a SIGTERM to the process group
     # must not kill the worker under the server.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _die_with_parent()
+    if cpus:
+        os.sched_setaffinity(0, cpus)
     from iocsim.physics.ring import SimulatedRing
 
     with contextlib.redirect_stdout(io.StringIO()):
@@ -111,11 +114,12 @@ class ModelWorker:
         seed: ring seed (also seeds the BPM noise stream).
         state: ring state name.
         config: configuration handed to the ring (path, mapping or ``None``).
+        cpus: the CPUs the worker process runs on (None: those of the IOC when it starts).
     """
 
-    def __init__(self, seed: int, state: str, config: Any) -> None:
+    def __init__(self, seed: int, state: str, config: Any, cpus: set[int] | None = None) -> None:
         self._executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=_build, initargs=(seed, state, config))
+                                             initializer=_build, initargs=(seed, state, config, cpus))
         try:
             self.layout: RingLayout = self._executor.submit(_layout).result()
             beam_size, emittance = self._executor.submit(_evaluate, self.layout.correctors).result()
