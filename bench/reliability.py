@@ -11,8 +11,9 @@ Starts a CA repeater, the soft IOC (``iocsim``, caproto or EPICS base via ``--se
   lost (unreadable, missing evaluations done before the fault, or never closed);
 * **fuzz**: ``--fuzz-cases`` bad writes to the writable ``TUNER:`` PVs, counting daemon crashes and
   refused writes that changed a PV or the state;
-* **load**: the evaluation rate of one RCDS run with ``--clients`` EPICS base ``camonitor``
-  processes on every ``TUNER:`` PV, the 81 setpoints and the VBSM, against the rate without them:
+* **load**: the evaluation rate of one RCDS run of ``--load-evaluations`` with ``--clients`` EPICS
+  base ``camonitor`` processes on every ``TUNER:`` PV, the 81 setpoints and the VBSM, against the
+  rate without them:
   the clients placed as on other hosts (``rate_drop``) and as terminals of this host
   (``rate_drop_equal_share``; bench/faults/monitors.py says how);
 * with ``--fault-load N`` the fault runs themselves happen under that load (N such clients);
@@ -63,7 +64,7 @@ def campaign(server: str, args: argparse.Namespace, ports: Ports, features: set[
     from faults.stack import SETPOINTS, Stack
 
     began = time.monotonic()
-    stack = Stack(work / server, server, ports, features).start()
+    stack = Stack(work / server, server, ports, features, ioc_cpu=args.ioc_cpu).start()
     print(f"[{server}] repeater, IOC and daemon ready in {time.monotonic() - began:.1f} s", file=sys.stderr, flush=True)
     op = Operator()
     op.reconnect()
@@ -102,7 +103,7 @@ def campaign(server: str, args: argparse.Namespace, ports: Ports, features: set[
         if "access" in parts:
             result["access"] = access_attempts(stack, op)
         if "load" in parts:
-            result["load"] = load_drop(stack, op, initial, args.clients)
+            result["load"] = load_drop(stack, op, initial, args.clients, args.load_evaluations)
         if "soak" in parts:
             result["soak"] = soak(stack, op, initial, args.soak_minutes)
         result["runs"] = records
@@ -204,6 +205,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-config-fuzz", dest="config_fuzz", action="store_false",
                         help="skip the configuration-key and knob-file cases (about 2800; a minute or two)")
     parser.add_argument("--clients", type=int, default=100, help="monitoring clients of the load test")
+    parser.add_argument("--load-evaluations", type=int, default=60, metavar="N",
+                        help="RCDS evaluations of each run of the load test (default 60; a rate well measured)")
+    parser.add_argument("--ioc-cpu", type=int, default=None, metavar="N",
+                        help="start the IOC with --cpu N: its threads on CPU N, its model worker on the others")
     parser.add_argument("--fault-load", type=int, default=0, metavar="N",
                         help="N camonitor clients (placed as on other hosts) watching during every fault run")
     parser.add_argument("--soak-minutes", type=float, default=2.0, help="soak length (full campaign: 20)")

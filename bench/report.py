@@ -40,6 +40,19 @@ def cpu_seconds(pids: list[int]) -> float:
     return total / 1e9
 
 
+def real_time_threads(pids: list[int]) -> int:
+    """How many threads of the processes ``pids`` run real-time (``SCHED_FIFO`` or ``SCHED_RR``):
+    EPICS base gives its threads such priorities whenever the process may (root, or a high enough
+    ``RLIMIT_RTPRIO``), and a server's figures under load depend on it."""
+    count = 0
+    for pid in pids:
+        with contextlib.suppress(OSError):
+            for task in os.listdir(f"/proc/{pid}/task"):
+                with contextlib.suppress(OSError):
+                    count += os.sched_getscheduler(int(task)) in (os.SCHED_FIFO, os.SCHED_RR)
+    return count
+
+
 def children(pid: int) -> list[int]:
     """The processes ``pid`` started (the IOC's model worker)."""
     with contextlib.suppress(OSError):

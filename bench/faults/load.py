@@ -21,11 +21,11 @@ from faults.campaign import ENDED, FINISH, SETTLE, HarnessError, reset_machine, 
 from faults.operator import Operator
 from faults.monitors import PLACEMENTS, Monitors
 from faults.stack import SETPOINTS, Stack
-from report import children, cpu_seconds
+from report import children, cpu_seconds, real_time_threads
 from tuner.daemon.journal import load_run
 
-#: RCDS budget of the load and soak runs (longer than a fault run, so the rate is well measured).
-LOAD_EVALS = 30
+#: RCDS or GA budget of each soak run.
+SOAK_EVALS = 20
 
 
 def tuner_pvs(stack: Stack) -> list[str]:
@@ -57,7 +57,7 @@ class Run:
         return (len(times) - 1) / (times[-1] - times[0] - self.paused_s)
 
 
-def one_run(op: Operator, algorithm: str = "RCDS", max_evals: int = LOAD_EVALS) -> Run:
+def one_run(op: Operator, algorithm: str, max_evals: int) -> Run:
     """START a run, wait for DONE (resuming up to :data:`SPURIOUS_PAUSES` pauses), RESTORE."""
     if not (op.put(op.prefix + "ALGO", algorithm) and op.put(op.prefix + "RCDS:MAXEVAL", max_evals)):
         raise HarnessError(f"could not set up a {algorithm} run: {op.msg()}")
@@ -76,11 +76,14 @@ def one_run(op: Operator, algorithm: str = "RCDS", max_evals: int = LOAD_EVALS) 
     return run
 
 
-def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int) -> dict[str, Any]:
-    """Rate of an RCDS run without load, with ``clients`` camonitor processes placed as clients on other
-    hosts (``rate_drop``), then as clients on this host's terminals (``rate_drop_equal_share``, see
-    :mod:`faults.monitors`), and without again; and the CPU seconds per evaluation of each loaded run
-    spent by the daemon, the IOC (event loop and CA server), its model worker and the monitors."""
+def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int,
+              evaluations: int) -> dict[str, Any]:
+    """Rate of an RCDS run of ``evaluations`` without load, with ``clients`` camonitor processes placed
+    as clients on other hosts (``rate_drop``), then as clients on this host's terminals
+    (``rate_drop_equal_share``, see :mod:`faults.monitors`), and without again; the CPU seconds per
+    evaluation of the first unloaded run and of each loaded one spent by the daemon, the IOC (event loop
+    and CA server), its model worker and the monitors; and how many threads of the daemon and of the
+    IOC run real-time."""
     pvs = [*tuner_pvs(stack), *SETPOINTS, "CESR:VBSM:SIGY"]
     env = dict(os.environ, **stack.ports.client_env())
     rates: dict[str, float] = {}
@@ -88,13 +91,17 @@ def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int) -> 
     cpu: dict[str, dict[str, float]] = {}
     received: dict[str, dict[str, int]] = {}
 
-    def measured(key: str) -> None:
-        run = one_run(op)
+    def measured(key: str, monitors: list[int]) -> None:
+        parts = {"daemon": [stack.daemon.pid], "ioc": [stack.ioc.pid], "model": children(stack.ioc.pid),
+                 "monitors": monitors}
+        before = {part: cpu_seconds(pids) for part, pids in parts.items()}
+        run = one_run(op, "RCDS", evaluations)
+        cpu[key] = {part: round((cpu_seconds(pids) - before[part]) / evaluations, 4) for part, pids in parts.items()}
         rates[key] = run.rate
         pauses.extend(f"{key}: {text}" for text in run.pauses)
 
     reset_machine(stack, op, initial)
-    measured("idle_before")
+    measured("idle_before", [])
     for placement in PLACEMENTS:
         logs = stack.work / f"monitors-{placement}"
         logs.mkdir(exist_ok=True)
@@ -103,12 +110,7 @@ def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int) -> 
             subscribed = monitors.wait_subscribed(120.0)
             reset_machine(stack, op, initial)
             sizes = [log.stat().st_size if log.exists() else 0 for log in monitors.logs]
-            parts = {"daemon": [stack.daemon.pid], "ioc": [stack.ioc.pid], "model": children(stack.ioc.pid),
-                     "monitors": monitors.pids}
-            before = {part: cpu_seconds(pids) for part, pids in parts.items()}
-            measured(placement)
-            cpu[placement] = {part: round((cpu_seconds(pids) - before[part]) / LOAD_EVALS, 4)
-                              for part, pids in parts.items()}
+            measured(placement, monitors.pids)
             received[placement] = {
                 "clients_subscribed_to_all_pvs": subscribed, "clients_alive": monitors.alive(),
                 "clients_receiving_during_run": sum(log.exists() and log.stat().st_size > size
@@ -116,26 +118,30 @@ def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int) -> 
         finally:
             monitors.stop()
     reset_machine(stack, op, initial)
-    measured("idle_after")
+    measured("idle_after", [])
     idle = (rates["idle_before"] + rates["idle_after"]) / 2
     return {"clients": clients, "pvs_per_client": len(pvs), "rate_drop": round(1.0 - rates["remote"] / idle, 3),
             "rate_drop_equal_share": round(1.0 - rates["equal"] / idle, 3),
             "rates_per_s": {k: round(v, 3) for k, v in rates.items()}, **received["remote"],
-            "received_equal_share": received["equal"], "evaluations": LOAD_EVALS,
-            "cpu_s_per_evaluation_loaded": cpu["remote"], "cpu_s_per_evaluation_equal_share": cpu["equal"],
+            "received_equal_share": received["equal"], "evaluations": evaluations,
+            "ioc_cpu": stack.ioc_cpu,
+            "real_time_threads": {"daemon": real_time_threads([stack.daemon.pid]),
+                                  "ioc": real_time_threads([stack.ioc.pid])},
+            "cpu_s_per_evaluation_idle": cpu["idle_before"], "cpu_s_per_evaluation_loaded": cpu["remote"],
+            "cpu_s_per_evaluation_equal_share": cpu["equal"],
             "spurious_pauses": pauses}
 
 
 def soak(stack: Stack, op: Operator, initial: np.ndarray, minutes: float) -> dict[str, Any]:
     """Back-to-back runs (RCDS and GA in turn) for ``minutes``; resources after the first and the last."""
     reset_machine(stack, op, initial)
-    one_run(op, "RCDS", 20)
+    one_run(op, "RCDS", SOAK_EVALS)
     start = {"daemon": stack.daemon.resources(), "ioc": stack.ioc.resources()}
     deadline, runs, failures = time.monotonic() + 60.0 * minutes, 1, []
     while time.monotonic() < deadline:
         algorithm = ("RCDS", "GA")[runs % 2]
         try:
-            one_run(op, algorithm, 20)
+            one_run(op, algorithm, SOAK_EVALS)
             if not np.array_equal(op.setpoints(), initial):
                 op.wait(lambda: np.array_equal(op.setpoints(), initial), SETTLE)
         except HarnessError as exc:

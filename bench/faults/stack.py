@@ -200,13 +200,16 @@ class Stack:
         server: which IOC implementation serves the machine.
         ports: the campaign's ports.
         features: ``iocsim`` options available (:func:`ioc_features`).
+        access: the daemon's ``access`` lists (None: this user on this host).
+        ioc_cpu: the IOC's ``--cpu`` (None: unpinned).
     """
 
     def __init__(self, work: Path, server: str, ports: Ports, features: set[str],
-                 access: dict[str, list[str]] | None = None) -> None:
+                 access: dict[str, list[str]] | None = None, ioc_cpu: int | None = None) -> None:
         if server == "epics" and "server" not in features:
             raise NotImplementedError("iocsim has no --server option on this checkout (room epics)")
         self.work, self.server, self.ports, self.features = work, server, ports, features
+        self.ioc_cpu = ioc_cpu
         work.mkdir(parents=True, exist_ok=True)
         self.audit = work / "audit.jsonl" if "audit" in features else None
         self.knob_file = raw_knob_file(work / "raw-knobs.npz")
@@ -235,6 +238,8 @@ class Stack:
             args += ["--server", "epics"]
         if self.audit is not None:
             args += ["--audit", str(self.audit)]
+        if self.ioc_cpu is not None:
+            args += ["--cpu", str(self.ioc_cpu)]
         args += extra or []
         self.ioc = Proc(args, self.ports.server_env(self.ports.ioc, [self.ports.ioc]), self.work / "ioc.log")
         self.ioc.wait_for("iocsim ready", READY_TIMEOUT)
