@@ -27,6 +27,9 @@ free loopback port, and measures from pyepics (libca), over ``--repeats`` rounds
 * ``reconnect_after_restart_s`` - the IOC is SIGKILLed and started again on the same port: time from
   its new ready line until all 82 channels (81 setpoints, VBSM) of this client are connected again.
   A caRepeater runs during the benchmark, as in a control room (beacons reach the client through it);
+* ``client_ca_priority`` (top level) - the Channel Access priority of this client's channels
+  (``--ca-priority``, by default the daemon's ``daemon.machine.ca_priority``, as the daemon creates
+  its channels); the monitors stay at 0, every client's default;
 * ``ioc_cpu`` - the ``--ioc-cpu`` the iocsim servers were started with (``iocsim --cpu``: every
   server thread on that CPU, the model worker on the others; None: unpinned, the default);
 * ``real_time_threads`` - how many threads of the IOC and of this client run ``SCHED_FIFO``: EPICS
@@ -76,7 +79,8 @@ from report import RESULTS, children, cpu_seconds, emit, real_time_threads  # be
 from iocsim.model.settings import IocSettings, load_settings
 from tests.fixtures.ca_ports import free_port
 from tests.fixtures.ioc import RunningIOC, ioc_env, spare_config, start_ioc, stop_ioc_process
-from tuner.daemon.machine import PutBatch
+from tuner.daemon.machine import PutBatch, use_ca_priority
+from tuner.daemon.settings import daemon_settings
 
 #: Reference IOCs that are not iocsim: C-only setpoint records, no physics (see the module's docstring).
 REFERENCES = ("softioc", "c_records")
@@ -382,6 +386,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--ioc-cpu", type=int, default=None, metavar="N",
                         help="start the iocsim servers with --cpu N (the references stay unpinned)")
+    parser.add_argument("--ca-priority", type=int, default=daemon_settings()["machine"]["ca_priority"],
+                        help="Channel Access priority of this client's channels (default: the daemon's, "
+                             "daemon.machine.ca_priority); the monitors keep the default 0")
     parser.add_argument("--servers", nargs="+", choices=SERVERS, default=["caproto", "epics"],
                         help="servers to measure; softioc and c_records are references (C-only setpoints)")
     parser.add_argument("--out", type=Path, default=RESULTS / "ioc.json")
@@ -396,6 +403,7 @@ def main(argv: list[str] | None = None) -> int:
     ports = {server: free_port() for server in args.servers}
     os.environ.update({"EPICS_CA_ADDR_LIST": " ".join(f"127.0.0.1:{p}" for p in ports.values()),
                        "EPICS_CA_AUTO_ADDR_LIST": "NO"})
+    use_ca_priority(args.ca_priority)
     repeater = subprocess.Popen([str(epics_base_bin("caRepeater"))], stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL, start_new_session=True)
     try:
@@ -406,6 +414,7 @@ def main(argv: list[str] | None = None) -> int:
         "benchmark": "ioc",
         "seed": args.seed,
         "repeats": args.repeats,
+        "client_ca_priority": args.ca_priority,
         "servers": servers,
         **servers.get("caproto", {}),
         "targets": {"epics_write81_confirm_s": 0.010, "epics_rate_drop_100_monitors": 0.10,

@@ -119,6 +119,9 @@ daemon:
   # connect_timeout and write_timeout in s (a write must complete and be read back held within it);
   # kicker_tolerance [urad] and skew_tolerance [1/m]: largest difference between a value written and the
   # value the IOC then holds (more is a fault: the IOC clamped or changed the setpoint).
+  # ca_priority: the Channel Access priority of the daemon's channels (0-99; clients default to 0). An
+  # EPICS base IOC serves a higher priority's circuit first: the daemon's put completions and readings
+  # then leave ahead of the updates to archivers, alarm servers and panels (docs/operators.md).
   machine:
     kicker_setpoint: "CESR:VKICK:{n:02d}:SP"
     kicker_name: "VKICK{n:02d}"
@@ -139,6 +142,7 @@ daemon:
     write_timeout: 5.0
     kicker_tolerance: 1.0e-3
     skew_tolerance: 1.0e-7
+    ca_priority: 50
   # Setpoint limits and largest change per write, in PV units (urad, 1/m).
   limits:
     kicker: {low: -1000.0, high: 1000.0, max_step: 50.0}

@@ -92,6 +92,34 @@ def name_list(names: Sequence[str], shown: int = 4) -> str:
     return ", ".join(names[:shown]) + (f" and {more} more" if more > 0 else "")
 
 
+class _CreateAtPriority:
+    """libca's ``ca_create_channel`` with the priority argument replaced by :attr:`priority`."""
+
+    def __init__(self, create: Any, priority: int) -> None:
+        self.create, self.priority = create, priority
+
+    def __call__(self, name: Any, on_connect: Any, user: Any, _priority: int, chid: Any) -> int:
+        return self.create(name, on_connect, user, self.priority, chid)
+
+
+def use_ca_priority(priority: int) -> None:
+    """Create this process's later channels at Channel Access ``priority`` (0-99).
+
+    rsrv serves each client's circuit on threads whose priority follows the client's CA priority:
+    the put completions and monitor updates of a higher one leave ahead of those of clients at the
+    default 0.  pyepics 3.5 creates every channel at 0 and takes no priority; this sets the one its
+    libca handle passes.  Channels to one server at two priorities use two circuits.
+
+    Raises:
+        ValueError: ``priority`` is not an integer from 0 to 99 (nothing changes).
+    """
+    if isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= 99:
+        raise ValueError(f"a Channel Access priority is an integer from 0 to 99, got {priority!r}")
+    libca = epics.ca.initialize_libca() if epics.ca.libca is None else epics.ca.libca
+    create = libca.ca_create_channel
+    libca.ca_create_channel = _CreateAtPriority(getattr(create, "create", create), priority)
+
+
 class PutBatch:
     """Puts with completion callbacks to many double channels, issued back to back.
 
@@ -205,13 +233,15 @@ class Machine:
         )
 
     def connect(self) -> None:
-        """Create the channels; they connect in the background (see :meth:`disconnected`).
+        """Create the channels at the configured CA priority; they connect in the background (see
+        :meth:`disconnected`).
 
         A thread without a CA context (the daemon's worker) joins the one libca was initialised
         with; a thread that already has one keeps it (libca refuses a second with ECA_ISATTACHED).
         """
         if not epics.ca.current_context():
             epics.ca.use_initial_context()
+        use_ca_priority(self.cfg["ca_priority"])
         for name in [*self.setpoint_pvs, *self.cfg["undulator_bpms"], self.cfg["vbsm"], self.cfg["beam_current"]]:
             self._pvs[name] = self._channel(name)
 

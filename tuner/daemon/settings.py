@@ -30,6 +30,8 @@ ALGORITHMS = ("RCDS", "GA", "BO", "SCAN", "CHAIN")
 ON_FINISH = ("best", "keep")
 MODEL_STATES = ("uncorrected", "corrected", "ideal")
 ON_ABORT = ("restore", "keep", "best")
+#: The highest Channel Access priority (``CA_PROTO_PRIORITY_MAX``; 0 is the lowest and every client's default).
+CA_PRIORITY_MAX = 99
 
 
 def daemon_settings(config: Mapping[str, Any] | str | None = None) -> dict[str, Any]:
@@ -61,6 +63,9 @@ def daemon_settings(config: Mapping[str, Any] | str | None = None) -> dict[str, 
     if not Path(merged["data_dir"]).expanduser().is_absolute():
         raise ConfigError(f"daemon.data_dir must be an absolute path or start with ~ (a relative one would "
                           f"depend on the directory the daemon is started from), got {merged['data_dir']!r}")
+    if not 0 <= merged["machine"]["ca_priority"] <= CA_PRIORITY_MAX:
+        raise ConfigError(f"daemon.machine.ca_priority must be a Channel Access priority from 0 to {CA_PRIORITY_MAX}, "
+                          f"got {merged['machine']['ca_priority']!r}")
     model = merged["model"]
     if model["state"] not in MODEL_STATES or model["seed"] < 0 or model["count"] < 1:
         raise ConfigError(f"daemon.model needs seed >= 0, state in {MODEL_STATES} and count >= 1, got {model}")

@@ -49,7 +49,7 @@ from iocsim.model.machine import (
     MachineServer,
     SimMachine,
 )
-from iocsim.servers.epics import thread_states
+from iocsim.servers.epics import priority, thread_states
 
 log = logging.getLogger(__name__)
 
@@ -348,6 +348,8 @@ class EpicsIOC(MachineServer):
         builder.LoadDatabase()
         softioc.iocInit(LoopDispatcher(loop), enable_pva=False)
         thread_states.keep_on_callback_threads()
+        if len(os.sched_getaffinity(0)) == 1:  # iocsim --cpu: the loop shares rsrv's CPU (see priority)
+            priority.run_loop_real_time()
         os.unlink(path)  # asInit has read it
 
     # ----------------------------------------------------------------- Publisher
