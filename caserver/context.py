@@ -79,6 +79,7 @@ class CorkedCircuit(VirtualCircuit):
         self._corked: list[bytes] = []
         self._corked_bytes = 0
         self._flush_handle: asyncio.Handle | None = None
+        self._high_water: int | None = None  # the transport's high-water mark, read once
         #: the newest held-back update of each subscription (id: sub_spec, sub, bytes), in arrival order
         self._held: dict[int, tuple[Any, Any, bytes]] = {}
         self._releasing: asyncio.Task | None = None
@@ -102,18 +103,24 @@ class CorkedCircuit(VirtualCircuit):
         if data and not self.client.writer.is_closing():
             self.client.writer.write(data)
 
-    def _congested(self) -> bool:
-        transport = self.client.writer.transport
-        return transport.get_write_buffer_size() + self._corked_bytes > transport.get_write_buffer_limits()[1]
-
     def send_update(self, sub_spec: Any, sub: Any, data: bytes) -> None:
         """Send the monitor update ``data`` (a whole ``EventAddResponse``) of ``sub`` with this pass's
         responses; while the transport is congested, hold it instead, replacing the subscription's
-        older held update, until the transport drains (updates of one subscription never overtake)."""
-        if self.client.writer.is_closing():
+        older held update, until the transport drains (updates of one subscription never overtake).
+
+        It runs once per subscriber of every update (8,100 times for a write of 81 setpoints watched by
+        100 clients), so the common case touches no more than it must; :meth:`_flush` skips a closed
+        transport."""
+        transport = self.client.writer.transport
+        if self._high_water is None:
+            self._high_water = transport.get_write_buffer_limits()[1]
+        if not self._held and transport.get_write_buffer_size() + self._corked_bytes <= self._high_water:
+            self._corked.append(data)
+            self._corked_bytes += len(data)
+            if self._flush_handle is None:
+                self._flush_handle = asyncio.get_running_loop().call_soon(self._flush)
             return
-        if not self._held and not self._congested():
-            self._cork(data)
+        if self.client.writer.is_closing():
             return
         self._held.pop(sub.subscriptionid, None)
         self._held[sub.subscriptionid] = (sub_spec, sub, data)
@@ -167,10 +174,10 @@ class SharedUpdate:
     def data(self, sub: Any) -> bytes:
         """The response for subscription ``sub``: built (and validated) by caproto for the first
         subscriber of its data type and count, the others' the same bytes with their own id."""
-        count = sub.data_count or len(self.values)
-        key = (int(sub.data_type), count)
+        key = (sub.data_type, sub.data_count)
         parts = self._parts.get(key)
         if parts is None:
+            count = sub.data_count or len(self.values)
             values = self.values if count == len(self.values) else self.values[:count]
             first = sub.channel.subscribe(data=values, metadata=self.metadata, data_type=sub.data_type,
                                           data_count=count, subscriptionid=sub.subscriptionid, status=1)
@@ -202,10 +209,11 @@ class FanOutContext(Context):
         update = SharedUpdate(metadata, values)
         for sub_spec in sub_specs:
             # a given ``sub``: the first update of a new subscription, or one resent when events came on
+            direct = sub_spec.channel_filter == NO_FILTER  # a sub_spec's subscriptions share its filter
             for each in ((sub,) if sub is not None else tuple(self.subscriptions[sub_spec])):
-                if (sub_spec.channel_filter == each.channel_filter == NO_FILTER
-                        and each.circuit.events_on.is_set()):
-                    each.circuit.send_update(sub_spec, each, update.data(each))
+                circuit = each.circuit
+                if direct and circuit.events_on.is_set():
+                    circuit.send_update(sub_spec, each, update.data(each))
                 else:
                     await self._subscription_queue_send(sub_spec, each, metadata=metadata, values=values,
                                                         flags=flags)
