@@ -22,6 +22,8 @@ import epics
 import numpy as np
 from epics import dbr
 
+from tuner.daemon.settings import CA_PRIORITY_MAX
+
 
 class MachineFault(RuntimeError):
     """The machine is not fit for tuning right now; the message says why (for TUNER:MSG)."""
@@ -113,8 +115,8 @@ def use_ca_priority(priority: int) -> None:
     Raises:
         ValueError: ``priority`` is not an integer from 0 to 99 (nothing changes).
     """
-    if isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= 99:
-        raise ValueError(f"a Channel Access priority is an integer from 0 to 99, got {priority!r}")
+    if isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= CA_PRIORITY_MAX:
+        raise ValueError(f"a Channel Access priority is an integer from 0 to {CA_PRIORITY_MAX}, got {priority!r}")
     libca = epics.ca.initialize_libca() if epics.ca.libca is None else epics.ca.libca
     create = libca.ca_create_channel
     libca.ca_create_channel = _CreateAtPriority(getattr(create, "create", create), priority)
