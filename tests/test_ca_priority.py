@@ -12,6 +12,7 @@ import time
 import pytest
 
 from iocsim.servers.epics.priority import CA_SERVER_LOW, posix_priority
+from tests.fixtures.threads import thread_names
 from tuner.config import ConfigError
 from tuner.daemon.machine import use_ca_priority
 from tuner.daemon.settings import daemon_settings
@@ -33,13 +34,11 @@ sys.stdin.read()
 def _fifo_threads(pid: int) -> dict[int, tuple[str, int]]:
     """Name and ``SCHED_FIFO`` priority of each real-time thread of ``pid``."""
     out = {}
-    for task in os.listdir(f"/proc/{pid}/task"):
+    for tid, name in thread_names(pid).items():
         try:
-            if os.sched_getscheduler(int(task)) != os.SCHED_FIFO:
-                continue
-            with open(f"/proc/{pid}/task/{task}/comm") as comm:
-                out[int(task)] = (comm.read().strip(), os.sched_getparam(int(task)).sched_priority)
-        except (FileNotFoundError, ProcessLookupError):
+            if os.sched_getscheduler(tid) == os.SCHED_FIFO:
+                out[tid] = (name, os.sched_getparam(tid).sched_priority)
+        except ProcessLookupError:
             pass  # a thread that has just ended
     return out
 

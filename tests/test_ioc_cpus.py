@@ -11,19 +11,9 @@ import pytest
 
 from tests.fixtures.ca_ports import free_port
 from tests.fixtures.ioc import SERVERS, ioc_env, iocsim_command
+from tests.fixtures.threads import thread_names
 
 ALLOWED = sorted(os.sched_getaffinity(0))
-
-
-def _threads(pid: int) -> dict[int, str]:
-    threads = {}
-    for task in os.listdir(f"/proc/{pid}/task"):
-        try:
-            with open(f"/proc/{pid}/task/{task}/comm") as comm:
-                threads[int(task)] = comm.read().strip()
-        except FileNotFoundError:
-            pass  # a thread that has just ended
-    return threads
 
 
 def _model_workers(pid: int) -> list[int]:
@@ -53,10 +43,10 @@ def test_a_cpu_that_leaves_none_for_the_model_worker_is_refused():
 def test_the_server_runs_on_its_cpu_and_the_model_worker_on_the_others(spare_ioc, server):
     cpu = ALLOWED[-1]
     ioc = spare_ioc(server=server, extra_args=("--cpu", str(cpu)))  # connected to: rsrv has this client's threads
-    threads = _threads(ioc.process.pid)
+    threads = thread_names(ioc.process.pid)
     placement = {tid: os.sched_getaffinity(tid) for tid in threads}
     assert set(map(frozenset, placement.values())) == {frozenset({cpu})}, placement
     if server == "epics":
         assert {"CAS-client", "CAS-event"} <= set(threads.values()), threads
     (worker,) = _model_workers(ioc.process.pid)
-    assert {frozenset(os.sched_getaffinity(tid)) for tid in _threads(worker)} == {frozenset(ALLOWED) - {cpu}}
+    assert {frozenset(os.sched_getaffinity(tid)) for tid in thread_names(worker)} == {frozenset(ALLOWED) - {cpu}}

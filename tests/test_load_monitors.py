@@ -21,17 +21,11 @@ from faults.monitors import PLACEMENTS, Monitors  # noqa: E402
 
 from tests.fixtures.ca_ports import free_port  # noqa: E402
 from tests.fixtures.ioc import ioc_env  # noqa: E402
+from tests.fixtures.threads import thread_names  # noqa: E402
 
 REAL_TIME = {os.SCHED_FIFO, os.SCHED_RR}
 #: camonitor's threads once it searches: its own, the timer queue, CA's UDP and repeater threads, ...
 SEARCHING_THREADS = 4
-
-
-def _threads(pid: int) -> list[int]:
-    try:
-        return [int(tid) for tid in os.listdir(f"/proc/{pid}/task")]
-    except FileNotFoundError:
-        return []
 
 
 @pytest.mark.parametrize("placement", PLACEMENTS)
@@ -40,7 +34,7 @@ def test_clients_have_no_real_time_threads(placement: str, tmp_path: Path) -> No
     try:
         deadline = time.monotonic() + 30.0
         while True:
-            threads = {pid: _threads(pid) for pid in clients.pids}
+            threads = {pid: list(thread_names(pid)) for pid in clients.pids}
             if len(threads) == 2 and all(len(tids) >= SEARCHING_THREADS for tids in threads.values()):
                 break
             assert time.monotonic() < deadline, f"the clients' CA threads did not start: {threads}"

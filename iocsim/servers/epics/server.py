@@ -348,7 +348,7 @@ class EpicsIOC(MachineServer):
         builder.LoadDatabase()
         softioc.iocInit(LoopDispatcher(loop), enable_pva=False)
         thread_states.keep_on_callback_threads()
-        if len(os.sched_getaffinity(0)) == 1:  # iocsim --cpu: the loop shares rsrv's CPU (see priority)
+        if len(os.sched_getaffinity(0)) == 1:  # on one CPU (iocsim --cpu) the loop shares rsrv's (see priority)
             priority.run_loop_real_time()
         os.unlink(path)  # asInit has read it
 
