@@ -44,7 +44,7 @@ bench-smoke: venv
 	$(SMOKE) bench/ga_defaults.py --seeds 1 --bounds 1 --guards 3 --workers 1
 	$(SMOKE) bench/ioc.py --repeats 3 --monitors 2 --load-seconds 2 --monitor-connect 2 --servers caproto epics softioc c_records
 	$(SMOKE) bench/knobs.py --seeds 1
-	$(SMOKE) bench/reliability.py --runs 1 --kinds beam_loss --fuzz-cases 5 --no-config-fuzz --clients 2 --load-evaluations 10 --soak-minutes 0.1
+	$(SMOKE) bench/reliability.py --runs 1 --kinds beam_loss --fuzz-cases 5 --no-config-fuzz --clients 2 --load-evaluations 10 --load-cycles 1 --soak-minutes 0.1
 	$(SMOKE) bench/ring.py --repeats 3
 	$(SMOKE) bench/studies.py --lattices 2
 	$(SMOKE) bench/surrogate_edge.py --seeds 1 --states uncorrected --draws 2 --processes 1

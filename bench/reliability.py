@@ -11,11 +11,11 @@ Starts a CA repeater, the soft IOC (``iocsim``, caproto or EPICS base via ``--se
   lost (unreadable, missing evaluations done before the fault, or never closed);
 * **fuzz**: ``--fuzz-cases`` bad writes to the writable ``TUNER:`` PVs, counting daemon crashes and
   refused writes that changed a PV or the state;
-* **load**: the evaluation rate of one RCDS run of ``--load-evaluations`` with ``--clients`` EPICS
+* **load**: the evaluation rate of RCDS runs of ``--load-evaluations`` with ``--clients`` EPICS
   base ``camonitor`` processes on every ``TUNER:`` PV, the 81 setpoints and the VBSM, against the
-  rate without them:
-  the clients placed as on other hosts (``rate_drop``) and as terminals of this host
-  (``rate_drop_equal_share``; bench/faults/monitors.py says how);
+  rate of the runs without them on either side: the clients placed as on other hosts in
+  ``--load-cycles`` runs (``rate_drop``, the median of their drops; ``rate_drop_cycles`` each)
+  and as terminals of this host in one (``rate_drop_equal_share``; bench/faults/monitors.py says how);
 * with ``--fault-load N`` the fault runs themselves happen under that load (N such clients);
 * **soak**: ``--soak-minutes`` of back-to-back runs; daemon and IOC resident memory and open file
   descriptors (process and children) after the first run and at the end;
@@ -103,7 +103,7 @@ def campaign(server: str, args: argparse.Namespace, ports: Ports, features: set[
         if "access" in parts:
             result["access"] = access_attempts(stack, op)
         if "load" in parts:
-            result["load"] = load_drop(stack, op, initial, args.clients, args.load_evaluations)
+            result["load"] = load_drop(stack, op, initial, args.clients, args.load_evaluations, args.load_cycles)
         if "soak" in parts:
             result["soak"] = soak(stack, op, initial, args.soak_minutes)
         result["runs"] = records
@@ -207,6 +207,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--clients", type=int, default=100, help="monitoring clients of the load test")
     parser.add_argument("--load-evaluations", type=int, default=60, metavar="N",
                         help="RCDS evaluations of each run of the load test (default 60; a rate well measured)")
+    parser.add_argument("--load-cycles", type=int, default=3, metavar="K",
+                        help="loaded runs of the load test, each between two unloaded ones; rate_drop is the "
+                             "median of their drops (default 3)")
     parser.add_argument("--ioc-cpu", type=int, default=None, metavar="N",
                         help="start the IOC with --cpu N: its threads on CPU N, its model worker on the others")
     parser.add_argument("--fault-load", type=int, default=0, metavar="N",
@@ -219,6 +222,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="print the tables of docs/reliability.md from result files and exit (several: the "
                              "runs of each server pooled, e.g. campaigns run in parallel with other --seed)")
     args = parser.parse_args(argv)
+    if args.load_cycles < 1:
+        parser.error(f"--load-cycles must be at least 1, not {args.load_cycles}")
     if args.table:
         print(markdown(pooled([json.loads(path.read_text()) for path in args.table])))
         return 0

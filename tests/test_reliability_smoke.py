@@ -70,3 +70,20 @@ def test_every_fuzz_value_is_bad_for_the_parameter_it_is_written_to() -> None:
             if isinstance(value, float) and math.isfinite(value) and param.length == 1:
                 admitted = param.low <= value <= param.high and (param.kind is float or value.is_integer())
                 assert not admitted, (param.suffix, value)
+
+
+def test_a_loaded_runs_drop_is_against_the_unloaded_runs_on_either_side() -> None:
+    """The host drifting from 5 to 4 evaluations per s over the cycles is not counted as load."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    from faults.load import drops_between
+
+    assert drops_between([5.0, 5.0, 4.0], [4.5, 4.05]) == pytest.approx([0.1, 0.1])
+    assert drops_between([4.0, 5.0], [4.5]) == pytest.approx([0.0])
+    with pytest.raises(ValueError, match="2 loaded runs need 3 unloaded"):
+        drops_between([5.0, 5.0], [4.5, 4.0])
+
+
+def test_load_cycles_below_one_are_refused_before_anything_starts() -> None:
+    proc = subprocess.run([sys.executable, "bench/reliability.py", "--parts", "load", "--load-cycles", "0"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--load-cycles must be at least 1, not 0" in proc.stderr, proc.stderr

@@ -76,59 +76,93 @@ def one_run(op: Operator, algorithm: str, max_evals: int) -> Run:
     return run
 
 
-def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int,
-              evaluations: int) -> dict[str, Any]:
-    """Rate of an RCDS run of ``evaluations`` without load, with ``clients`` camonitor processes placed
-    as clients on other hosts (``rate_drop``), then as clients on this host's terminals
-    (``rate_drop_equal_share``, see :mod:`faults.monitors`), and without again; the CPU seconds per
-    evaluation of the first unloaded run and of each loaded one spent by the daemon, the IOC (event loop
-    and CA server), its model worker and the monitors; and how many threads of the daemon and of the
-    IOC run real-time."""
+def drops_between(idle: list[float], loaded: list[float]) -> list[float]:
+    """The rate drop of each loaded run against the mean of the unloaded runs on either side of it
+    (``idle[k]`` before and ``idle[k + 1]`` after ``loaded[k]``)."""
+    if len(idle) != len(loaded) + 1:
+        raise ValueError(f"{len(loaded)} loaded runs need {len(loaded) + 1} unloaded ones around them, not {len(idle)}")
+    return [1.0 - rate / ((idle[k] + idle[k + 1]) / 2) for k, rate in enumerate(loaded)]
+
+
+def load_drop(stack: Stack, op: Operator, initial: np.ndarray, clients: int, evaluations: int,
+              cycles: int = 1) -> dict[str, Any]:
+    """The rate drop of RCDS runs of ``evaluations`` under ``clients`` camonitor processes.
+
+    ``cycles`` times a run with the clients placed as on other hosts (a new set of them each time),
+    each between two runs without clients; the cycle's drop is 1 - its loaded rate / the mean of
+    its two neighbours', and ``rate_drop`` the median of the cycles' drops: a run's rate moves by a
+    few per cent with the host, a cycle's neighbours follow that drift, and the median keeps one
+    disturbed cycle from deciding the figure.  Then one run with the clients as terminals of this
+    host (``rate_drop_equal_share``, see :mod:`faults.monitors`) and one without again.  With the CPU
+    seconds per evaluation spent by the daemon, the IOC (event loop and CA server), its model worker
+    and the monitors (the first unloaded run; the median of the loaded runs as on other hosts; the
+    run as terminals), and how many threads of the daemon and of the IOC run real-time."""
+    if cycles < 1:
+        raise ValueError(f"load cycles must be at least 1, not {cycles}")
     pvs = [*tuner_pvs(stack), *SETPOINTS, "CESR:VBSM:SIGY"]
     env = dict(os.environ, **stack.ports.client_env())
-    rates: dict[str, float] = {}
+    idle: list[float] = []
+    loaded: dict[str, list[float]] = {placement: [] for placement in PLACEMENTS}
     pauses: list[str] = []
-    cpu: dict[str, dict[str, float]] = {}
-    received: dict[str, dict[str, int]] = {}
+    cpu: dict[str, list[dict[str, float]]] = {"idle": [], **{placement: [] for placement in PLACEMENTS}}
+    received: dict[str, list[dict[str, int]]] = {placement: [] for placement in PLACEMENTS}
 
-    def measured(key: str, monitors: list[int]) -> None:
+    def measured(key: str, monitors: list[int]) -> float:
         parts = {"daemon": [stack.daemon.pid], "ioc": [stack.ioc.pid], "model": children(stack.ioc.pid),
                  "monitors": monitors}
         before = {part: cpu_seconds(pids) for part, pids in parts.items()}
         run = one_run(op, "RCDS", evaluations)
-        cpu[key] = {part: round((cpu_seconds(pids) - before[part]) / evaluations, 4) for part, pids in parts.items()}
-        rates[key] = run.rate
+        cpu[key].append({part: round((cpu_seconds(pids) - before[part]) / evaluations, 4)
+                         for part, pids in parts.items()})
         pauses.extend(f"{key}: {text}" for text in run.pauses)
+        return run.rate
 
-    reset_machine(stack, op, initial)
-    measured("idle_before", [])
-    for placement in PLACEMENTS:
-        logs = stack.work / f"monitors-{placement}"
+    def under_load(placement: str, cycle: int) -> None:
+        logs = stack.work / f"monitors-{placement}-{cycle}"
         logs.mkdir(exist_ok=True)
         monitors = Monitors(pvs, clients, placement, env, logs)
         try:
             subscribed = monitors.wait_subscribed(120.0)
             reset_machine(stack, op, initial)
             sizes = [log.stat().st_size if log.exists() else 0 for log in monitors.logs]
-            measured(placement, monitors.pids)
-            received[placement] = {
+            loaded[placement].append(measured(placement, monitors.pids))
+            received[placement].append({
                 "clients_subscribed_to_all_pvs": subscribed, "clients_alive": monitors.alive(),
                 "clients_receiving_during_run": sum(log.exists() and log.stat().st_size > size
-                                                    for log, size in zip(monitors.logs, sizes, strict=True))}
+                                                    for log, size in zip(monitors.logs, sizes, strict=True))})
         finally:
             monitors.stop()
-    reset_machine(stack, op, initial)
-    measured("idle_after", [])
-    idle = (rates["idle_before"] + rates["idle_after"]) / 2
-    return {"clients": clients, "pvs_per_client": len(pvs), "rate_drop": round(1.0 - rates["remote"] / idle, 3),
-            "rate_drop_equal_share": round(1.0 - rates["equal"] / idle, 3),
-            "rates_per_s": {k: round(v, 3) for k, v in rates.items()}, **received["remote"],
-            "received_equal_share": received["equal"], "evaluations": evaluations,
+
+    def unloaded() -> None:
+        reset_machine(stack, op, initial)
+        idle.append(measured("idle", []))
+
+    unloaded()
+    for cycle in range(cycles):
+        under_load("remote", cycle)
+        unloaded()
+    under_load("equal", 0)
+    unloaded()
+    drops = drops_between(idle[: cycles + 1], loaded["remote"])
+    equal_drop, = drops_between(idle[-2:], loaded["equal"])
+
+    def median_cpu(runs: list[dict[str, float]]) -> dict[str, float]:
+        return {part: round(float(np.median([run[part] for run in runs])), 4) for part in runs[0]}
+
+    def worst(counts: list[dict[str, int]]) -> dict[str, int]:
+        return {key: min(c[key] for c in counts) for key in counts[0]}
+
+    return {"clients": clients, "pvs_per_client": len(pvs), "cycles": cycles,
+            "rate_drop": round(float(np.median(drops)), 3), "rate_drop_cycles": [round(d, 3) for d in drops],
+            "rate_drop_equal_share": round(equal_drop, 3),
+            "rates_per_s": {"idle": [round(r, 3) for r in idle], "remote": [round(r, 3) for r in loaded["remote"]],
+                            "equal": round(loaded["equal"][0], 3)},
+            **worst(received["remote"]), "received_equal_share": received["equal"][0], "evaluations": evaluations,
             "ioc_cpu": stack.ioc_cpu,
             "real_time_threads": {"daemon": real_time_threads([stack.daemon.pid]),
                                   "ioc": real_time_threads([stack.ioc.pid])},
-            "cpu_s_per_evaluation_idle": cpu["idle_before"], "cpu_s_per_evaluation_loaded": cpu["remote"],
-            "cpu_s_per_evaluation_equal_share": cpu["equal"],
+            "cpu_s_per_evaluation_idle": cpu["idle"][0], "cpu_s_per_evaluation_loaded": median_cpu(cpu["remote"]),
+            "cpu_s_per_evaluation_equal_share": cpu["equal"][0],
             "spurious_pauses": pauses}
 
 
