@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import queue
+import signal
 import threading
 import time
 from pathlib import Path
@@ -377,6 +378,34 @@ def test_a_worker_started_before_its_ioc_waits_then_becomes_ready(worker, ioc_po
         assert w["STATE"] == State.IDLE
     finally:
         stop_ioc_process(late.process)
+
+
+def test_an_ioc_restart_inside_a_measurement_discards_it_and_pauses_the_run(worker, ioc_ports, tmp_path):
+    """The IOC killed and started again while the worker waits for VBSM readings, and back before the
+    wait gives up: the readings then come from the restarted IOC, whose setpoints are not those written,
+    so the evaluation is not told and the run pauses naming the PVs that were lost (the reliability
+    campaign's ``ioc_restart`` found such a run going on to DONE)."""
+    from tests.fixtures.daemon import _wait_until_bindable
+
+    prefix, port = "REBOOT:", ioc_ports["spare"]  # served by no other IOC of the suite
+    ioc = start_ioc(port=port, config=spare_config(prefix), tmp_dir=tmp_path)
+    try:
+        w = worker(machine=machine_pvs(prefix), watch={"vbsm_max_age": 120.0},
+                   measure={"n_readings": 100, "min_good": 3})  # 2 s of VBSM readings per measurement
+        w.command("START", rcds_max_evals=6)
+        w.wait_evals(1)
+        time.sleep(1.0)  # past the second evaluation's writes, into its VBSM readings
+        os.killpg(ioc.process.pid, signal.SIGKILL)
+        ioc.process.wait(10)
+        _wait_until_bindable(port)
+        ioc = start_ioc(port=port, config=spare_config(prefix), tmp_dir=tmp_path)
+        message = w.wait_message("disconnected and came back", timeout=120)
+        assert "86 of 86 PVs disconnected and came back since the setpoints were last read" in message
+        assert f"the measurement is discarded: {prefix}BEAM:CURRENT" in message, message
+        w.wait_state(State.PAUSED)
+        assert len(load_run(w["ARCHIVE"]).evaluations) == 1  # the second evaluation was not archived
+    finally:
+        stop_ioc_process(ioc.process)
 
 
 # -- issue 15: EPICS base semantics --------------------------------------------------------

@@ -220,6 +220,8 @@ class Machine:
         self._vbsm_cond = threading.Condition()
         self._pvs: dict[str, epics.PV] = {}
         self._searched: dict[str, float] = {}  # when each PV was last searched afresh [monotonic s]
+        self._lost: set[str] = set()  # PVs whose connection dropped since the setpoints were last read
+        self._lost_lock = threading.Lock()
 
     @property
     def tolerance(self) -> np.ndarray:
@@ -249,8 +251,8 @@ class Machine:
 
     def _channel(self, name: str) -> epics.PV:
         if name == self.cfg["vbsm"]:
-            return epics.PV(name, callback=self._on_vbsm, auto_monitor=True)
-        return epics.PV(name, auto_monitor=name == self.cfg["beam_current"])
+            return epics.PV(name, callback=self._on_vbsm, auto_monitor=True, connection_callback=self._on_connection)
+        return epics.PV(name, auto_monitor=name == self.cfg["beam_current"], connection_callback=self._on_connection)
 
     def search_again(self) -> int:
         """Search afresh for the PVs disconnected now; return how many were.
@@ -296,6 +298,8 @@ class Machine:
         """
         chids = [self._pvs[name].chid for name in self.setpoint_pvs]
         timeout = self.cfg["connect_timeout"]
+        with self._lost_lock:  # from here on what the IOC holds is read, not assumed
+            self._lost.clear()
         _ask_afresh(chids)
         try:
             for chid in chids:
@@ -355,6 +359,18 @@ class Machine:
         if current is None or not np.isfinite(current) or current < self.watch["min_current"]:
             shown = "none" if current is None else f"{float(current):g}"
             raise MachineFault(f"beam lost: current {shown} below {self.watch['min_current']:g}")
+
+    def check_setting_kept(self) -> None:
+        """Raise :class:`MachineFault` if a PV lost its connection since the setpoints were last read
+        (:meth:`read_setpoints`, which every write ends with), even if it is back: the IOC may have
+        restarted meanwhile and hold other setpoints than those read, so what was measured since is
+        of a setting not known."""
+        with self._lost_lock:
+            lost = sorted(self._lost)
+        if lost:
+            raise MachineFault(f"{len(lost)} of {self.n_pvs} PVs disconnected and came back since the setpoints "
+                               f"were last read: the IOC may have restarted with other setpoints, so the "
+                               f"measurement is discarded: {name_list(lost)}")
 
     def check_vbsm(self) -> None:
         """Raise :class:`MachineFault` unless the VBSM's latest reading is fresh, finite and in range."""
@@ -461,6 +477,11 @@ class Machine:
     def _raise_if_interrupted(self) -> None:
         if self.interrupt.is_set():
             raise Interrupted("operator command")
+
+    def _on_connection(self, pvname: str = "", conn: bool = True, **_: Any) -> None:
+        if not conn:
+            with self._lost_lock:
+                self._lost.add(pvname)
 
     def _on_vbsm(self, value: Any = None, timestamp: float = 0.0, severity: int | None = 0, **_: Any) -> None:
         try:

@@ -702,7 +702,8 @@ class Runner:
         return f"evaluation budget of {self.n_eval} reached"
 
     def _measure(self, interruptible: bool = True) -> dict[str, Any]:
-        """Settle, then the beam size by the averaging rule [VBSM units], orbit and current."""
+        """Settle, then the beam size by the averaging rule [VBSM units], orbit and current; discarded (a
+        :class:`MachineFault`) if a PV lost its connection since the setpoints were last read."""
         self.machine.wait(self.params["settle_time"], interruptible)
         readings: list[list[float]] = []
 
@@ -719,6 +720,7 @@ class Runner:
             raise
         orbit = self.machine.undulator_orbit()
         self.machine.check()
+        self.machine.check_setting_kept()
         target = np.asarray(self.params["orbit_target"]) * self.bpm_scale
         return {
             "beam_size": m.mean / self.vbsm_scale, "stderr": m.stderr / self.vbsm_scale, "n_used": m.n_used,
