@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from tests.fixtures.ca_client import caget
-from tests.fixtures.daemon import SETPOINTS, daemon_config, machine_pvs, reset_setpoints
+from tests.fixtures.daemon import SETPOINTS, _wait_until_bindable, daemon_config, machine_pvs, reset_setpoints
 from tests.fixtures.ioc import spare_config, start_ioc, stop_ioc_process
 from tuner.daemon.core import Command, State
 from tuner.daemon.journal import Journal, list_runs, load_run
@@ -385,8 +385,6 @@ def test_an_ioc_restart_inside_a_measurement_discards_it_and_pauses_the_run(work
     wait gives up: the readings then come from the restarted IOC, whose setpoints are not those written,
     so the evaluation is not told and the run pauses naming the PVs that were lost (the reliability
     campaign's ``ioc_restart`` found such a run going on to DONE)."""
-    from tests.fixtures.daemon import _wait_until_bindable
-
     prefix, port = "REBOOT:", ioc_ports["spare"]  # served by no other IOC of the suite
     ioc = start_ioc(port=port, config=spare_config(prefix), tmp_dir=tmp_path)
     try:
