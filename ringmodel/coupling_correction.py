@@ -1,8 +1,8 @@
 """The "corrected" machine state: Levenberg-Marquardt dispersion and coupling correction.
 
-As CESR's standard low-emittance procedure, the correction minimises the
-*measured* vertical dispersion and x-y coupling at the BPMs, with the 57
-vertical kickers and 24 skew quadrupoles, while keeping the vertical orbit:
+As in CESR's standard low-emittance procedure, the correction minimises the
+*measured* vertical dispersion and x-y coupling at the BPMs, with the ring's
+vertical kickers and skew quadrupoles, while keeping the vertical orbit:
 
 * vertical dispersion from the orbit change for an RF frequency shift of
   ``+-rf_shift_hz`` (energy change ``delta`` read from the orbit), read by the
@@ -107,7 +107,7 @@ ModelFactory = Callable[[str], RingModel]
 
 @functools.lru_cache(maxsize=2)
 def _model_response(ring_json: str, design_key: str, model: ModelFactory) -> np.ndarray:
-    """Response of the weighted observables to the 81 correctors in the ideal model.
+    """Response of the weighted observables to the tuning correctors in the ideal model.
 
     It takes a minute to compute, so it is kept in the on-disk cache under the
     configuration and ``design_key``, a fingerprint of the design magnets.
@@ -136,7 +136,7 @@ def correct_coupling_and_dispersion(
     ring: RingModel, rng: np.random.Generator, ring_section: dict[str, Any], *, design_key: str,
     model: ModelFactory,
 ) -> None:
-    """Apply the damped least-squares correction to ``ring``'s 81 correctors in place.
+    """Apply the damped least-squares correction to ``ring``'s tuning correctors in place.
 
     ``ring_section`` is the machine's whole checked ``ring`` configuration; the
     ideal ring ``model`` builds from it gives the response matrix, cached under

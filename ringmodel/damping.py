@@ -62,7 +62,7 @@ class QuadrupoleDamping:
         return ends.mean(axis=1).ravel()
 
     def second_order(self, terms0: np.ndarray, response: np.ndarray) -> np.ndarray:
-        """Symmetric M with ``d(dx) - d(0) - grad.dx = dx.M.dx`` from :meth:`terms` and its response (3n x 81)."""
+        """Symmetric M with ``d(dx) - d(0) - grad.dx = dx.M.dx`` from :meth:`terms` and its response (3n x correctors)."""
         n = len(self.rows)
         ry, rw = response[:n], response[n : 2 * n]
         s0 = terms0[2 * n :]

@@ -42,8 +42,8 @@ that change, ``d_lin / (d_lin + dx.M.dx)``.  The beam size is
 at the VBSM held at its value at the reference (``A[2, 2]^2`` of the gauge-fixed
 normal-mode matrix: the magnet errors beat it by about 2e-3 from the design,
 the correctors change it by well under 1e-3); small scale factors make both
-exact at the reference point.  One evaluation is one product of about 180 x 81
-(the quadratics of the feed-down, the split and the damping, cut by
+exact at the reference point.  One evaluation is one product of a matrix with a row per
+kept quadratic (about 180 for the generated ring) and a column per corrector (the quadratics of the feed-down, the split and the damping, cut by
 :func:`leading_squares`) and one gathered sum of squares.
 
 It is valid near the reference: beyond the configured corrector changes it
@@ -78,12 +78,12 @@ class LinearSurrogate:
 
     Has the reading methods of :class:`~ringmodel.ring.SimulatedRing`.  The
     linear emittance is ``|residual0 + jacobian @ dx|^2 + linear_offset`` with
-    ``jacobian`` (81 x 81), so its Gauss-Newton Hessian is
+    ``jacobian`` (correctors x correctors), so its Gauss-Newton Hessian is
     ``2 jacobian.T @ jacobian``; the vertical emittance is its
     :func:`split_mixing` (larger by about ``3 p / eps_0``, under 1e-3 near the
     reference) with the feed-down ``|share_rows @ dx|^2 (feed_down0 + O(dx))``
     added to the coupling part, times the quadrupoles' change of the vertical
-    damping, plus the quantum floor.  Building takes 3 x 81 full evaluations.
+    damping, plus the quantum floor.  Building takes three full evaluations per corrector.
     """
 
     def __init__(self, ring: RingModel, **options: Any):
@@ -120,7 +120,7 @@ class LinearSurrogate:
 
     @staticmethod
     def _linear_emittance(t0: Any, jr: np.ndarray, g: np.ndarray) -> Quadratic:
-        """The linear emittance p from the mode terms and the responses of r (2n x 81) and a (81 x n x 2 x 6)."""
+        """The linear emittance p from the mode terms and the responses of r (2n x m) and a (m x n x 2 x 6), m correctors."""
         srest = t0.s_rest
         rest0 = float(np.einsum("nij,njk,nik->", t0.a, srest, t0.a))
         grad = jr.T @ t0.r + np.einsum("jnab,nbc,nac->j", g, srest, t0.a, optimize=True)
@@ -129,14 +129,14 @@ class LinearSurrogate:
 
 
     def _linearise(self) -> None:
-        """Build the model at the ring's current correctors (3 x 81 full evaluations)."""
+        """Build the model at the ring's current correctors (three full evaluations per corrector)."""
         ring = self._ring
         x_ref = ring.correctors()
         env0 = ring.envelope()
         (t0, b0, u0, _, q0), diffs, forward, moved, predicted = self._differences.responses(x_ref)
         eps_a, emit0 = float(env0.mode_emittances[0]), float(env0.mode_emittances[1])
         self.uncoupled_emittance = eps_a - emit0
-        jr, g = np.column_stack(diffs[0]), np.stack(diffs[1])  # (2n, 81), (81, n, 2, 6)
+        jr, g = np.column_stack(diffs[0]), np.stack(diffs[1])  # (2n, m), (m, n, 2, 6) for m correctors
         p, coupling, cross = self._emittance_parts(t0, jr, g, np.column_stack(diffs[3]))
         scale = reference_scale(p, coupling, cross, emit0, self.uncoupled_emittance)
         e = SumOfSquares(p.scaled(scale))
@@ -212,7 +212,7 @@ class LinearSurrogate:
             )
 
     def set_correctors(self, values: Any) -> None:
-        """Set all 81 correctors; re-linearise or refuse outside the validated range."""
+        """Set all tuning correctors; re-linearise or refuse outside the validated range."""
         n = len(self.corrector_names)
         v = check_corrector_values(values, n, finite=False)  # NaN and inf are caught below, off the common path
         dx = v - self.reference

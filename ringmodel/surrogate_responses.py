@@ -54,7 +54,7 @@ class CorrectorResponses:
         return finite_difference_steps(self._options, self._nk, n)
 
     def _orbit_steps(self, x_ref: np.ndarray, mats: np.ndarray) -> np.ndarray:
-        """First-order change of the start orbit by each corrector's step (81 x 6), the Newton searches' starts.
+        """First-order change of the start orbit by each corrector's step (correctors x 6), the Newton searches' starts.
 
         A step's kick ``dz`` on the reference orbit through its element, carried to the end by
         ``T = M mats[exit]^-1``, moves the closed orbit at the start by ``(1 - M)^-1 T dz``.
@@ -85,8 +85,8 @@ class CorrectorResponses:
 
     def responses(self, x_ref: np.ndarray) -> tuple[tuple[Any, ...], list[list[Any]], list[list[Any]], np.ndarray,
                                                      np.ndarray]:
-        """The probe at ``x_ref``, the central differences over the 81 correctors of what it holds, the
-        forward differences of r and a, and the start orbit's change by each step (81 x 6) found and predicted
+        """The probe at ``x_ref``, the central differences over the tuning correctors of what it holds, the
+        forward differences of r and a, and the start orbit's change by each step (correctors x 6) found and predicted
         to first order.
 
         The central differences, in order: r, a, s, r_x, the decrement, the BPMs, the undulator BPMs, y at

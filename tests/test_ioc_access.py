@@ -32,18 +32,31 @@ ASG(SIMULATION) {
 """
 
 
-def write_as(name: str, value, *, user: str, host: str) -> str:
-    """Write ``value`` to ``name`` with completion, presenting ``user`` on ``host``; return the CA status name."""
+def write_as(name: str, value, *, user: str, host: str, answered: bool = True) -> str:
+    """Write ``value`` to ``name``, presenting ``user`` on ``host``; return the CA status name of the completion,
+    or ``"sent"`` without waiting for one when the server does not ``answered`` in a way caproto's client
+    reads (it drops the ErrorResponse with which a caproto server refuses a write)."""
     context = Context(host_name=host, client_name=user)
     try:
         pv, = context.get_pvs(name, timeout=5.0)
         pv.wait_for_connection(timeout=10.0)
+        if not answered:
+            pv.write([value], wait=False)
+            return "sent"
         response = pv.write([value], wait=True, timeout=10.0)
         return response.status.name
     except Exception as exc:  # caproto raises on an error response (ECA_PUTFAIL)
         return f"error: {exc}"
     finally:
         context.disconnect()
+
+
+def wait_for(condition, what: str, timeout: float = 60.0) -> None:
+    """Wait until ``condition()`` holds (a generous limit for a loaded machine: only a failure waits it out)."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, f"no {what} within {timeout} s"
+        time.sleep(0.05)
 
 
 def read(name: str) -> float:
@@ -65,16 +78,26 @@ def test_acf_decides_who_may_write_and_the_audit_logs_each_write(server, spare_i
     start = read(sp)
     high = ioc.settings.kickers.drvh
 
+    # rsrv answers a refused write with its status; caproto's server with an ErrorResponse, which caproto's
+    # client drops: there the audit line of each refused setpoint write shows the server has seen it
+    answered = server == "epics"
+
+    def audited(count: int) -> None:
+        if not answered:
+            wait_for(lambda: len(audit.read_text().splitlines()) >= count, f"{count} audit lines")
+
     assert write_as(sp, start + 1.0, user="operator", host="ctrl1") == "ECA_NORMAL"
     assert read(sp) == pytest.approx(start + 1.0)
-    for user, host in (("intruder", "ctrl1"), ("operator", "laptop")):
-        status = write_as(sp, start + 5.0, user=user, host=host)
+    for count, (user, host) in enumerate((("intruder", "ctrl1"), ("operator", "laptop")), start=2):
+        status = write_as(sp, start + 5.0, user=user, host=host, answered=answered)
         assert status != "ECA_NORMAL", f"{user}@{host} was allowed to write"
+        audited(count)
         assert read(sp) == pytest.approx(start + 1.0)
-    assert write_as(ioc.sim("BEAM_LOSS"), 1, user="operator", host="ctrl1") != "ECA_NORMAL"
-    assert read(ioc.settings.pv["current"]) > 100.0  # the beam is still there
-
-    over = write_as(sp, high * 2, user="operator", host="ctrl1")
+    # the simulation's PVs are not audited: on caproto the refusal shows as the beam still there
+    assert write_as(ioc.sim("BEAM_LOSS"), 1, user="operator", host="ctrl1", answered=answered) != "ECA_NORMAL"
+    over = write_as(sp, high * 2, user="operator", host="ctrl1", answered=answered)
+    audited(4)
+    assert read(ioc.settings.pv["current"]) > 100.0
     lines = [json.loads(line) for line in audit.read_text().splitlines()]
     first = lines[0]
     assert first["pv"] == sp and first["server"] == server
@@ -87,7 +110,7 @@ def test_acf_decides_who_may_write_and_the_audit_logs_each_write(server, spare_i
         assert len(lines) == 2 and last["accepted"] and last["held"] == pytest.approx(high)
         assert last["reason"] == f"clamped to DRVH {high:g}"
     else:  # caproto sees every write: the two denied ones, then the one beyond the limit
-        assert over != "ECA_NORMAL" and read(sp) == pytest.approx(start + 1.0)
+        assert over == "sent" and read(sp) == pytest.approx(start + 1.0)
         assert len(lines) == 4
         denied = lines[1:3]
         assert [(d["user"], d["host"], d["accepted"]) for d in denied] == [

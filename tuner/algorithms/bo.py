@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 from scipy.special import erfcx, log_ndtr
-from scipy.stats import qmc
 
 from .gp import GP, Hyper, Prior
 from .problem import Problem
@@ -278,6 +277,8 @@ class BO:
         """``n`` scrambled Sobol points in the box of side ``length * weights`` about ``centre``, clipped to the unit box."""
         if n == 0:
             return np.zeros((0, centre.size))
+        from scipy.stats import qmc  # here: scipy.stats takes most of a second to import, and only BO runs need it
+
         sobol = qmc.Sobol(centre.size, scramble=True, seed=self.rng)
         points = sobol.random(1 << max(0, math.ceil(math.log2(n))))[:n]
         lo = np.clip(centre - length * weights / 2, 0.0, 1.0)

@@ -124,7 +124,7 @@ class Machine:
     def read_setpoints(self) -> np.ndarray:
         """The present corrector setpoints, read from the server (not a cache) [PV units].
 
-        The 81 gets are issued back to back and then collected, so their round trips overlap.
+        The gets are issued back to back and then collected, so their round trips overlap.
         """
         chids = [self._pvs[name].chid for name in self.setpoint_pvs]
         timeout = self.cfg["connect_timeout"]

@@ -5,7 +5,7 @@ Two estimates, both in physical corrector units [m rad per unit^2]:
 * Gauss-Newton from a linear-response model whose emittance is
   ``|r0 + J dx|^2 + floor``: ``H = 2 J^T J`` (the default; exact for that model).
 * Central finite differences of any emittance function, along a chosen set of
-  step vectors (the full 81 x 81 matrix or a projection onto a few directions),
+  step vectors (the full n x n matrix of n correctors or a projection onto a few directions),
   used to check the Gauss-Newton Hessian against the full ring.
 """
 
@@ -99,7 +99,7 @@ def finite_difference_hessian(model: EmittanceModel, steps: np.ndarray) -> np.nd
 def full_finite_difference_hessian(model: EmittanceModel, fd_steps: np.ndarray) -> np.ndarray:
     """Full central-difference Hessian [m rad per unit^2] with per-corrector steps ``fd_steps``.
 
-    About ``n^2`` evaluations (6643 for 81 correctors): a check, not for tests.
+    About ``n^2`` evaluations for ``n`` correctors: a check, not for tests.
     """
     fd_steps = np.asarray(fd_steps, dtype=float)
     projected = finite_difference_hessian(model, np.diag(fd_steps))
