@@ -23,6 +23,7 @@ import numpy as np
 
 from ringconfig import check_keys, load_config
 
+from .cache import cached
 from .correctors import check_corrector_values
 from .coupling_correction import correct_coupling_and_dispersion, coupling_parameters
 from .envelope import Envelope, OrbitSolver, equilibrium, orbit_along, quantum_floor, radiating_elements
@@ -112,18 +113,31 @@ class SimulatedRing:
             self.errors = MachineErrors(perfect_bpms(len(lay.bpms), resolution),
                                         perfect_bpms(len(lay.undulator_bpms), resolution))
             return
+        design_key = design_fingerprint(design)
+        key = json.dumps({"design": design_key, "params": self._params, "seed": self.seed, "state": state},
+                         sort_keys=True, default=str)
+        lattice, self.errors, orbit0 = cached("machine_state", key, lambda: self._correct(rx, ry, design_key))
+        # the same from the cache or just computed: a fresh solver on the lattice, no evaluation kept
+        self.lattice, self._orbit0, self._env = lattice, orbit0, None
+        self.solver = OrbitSolver(self.lattice)
+
+    def _correct(self, rx: np.ndarray, ry: np.ndarray,
+                 design_key: str) -> tuple[at.Lattice, MachineErrors, np.ndarray | None]:
+        """Apply the errors and the corrections of :attr:`state` to :attr:`lattice`; return the lattice, the
+        errors and the start orbit (what the model cache keeps of a machine state)."""
+        params, lay = self._params, self.layout
         noise = np.random.default_rng(np.random.SeedSequence([self.seed, 7]))
-        rx_inv = pseudo_inverse(rx, self._params["orbit_correction"]["svd_cut"])
-        ry_inv = pseudo_inverse(ry, self._params["orbit_correction"]["svd_cut"])
-        for scale in self._params["orbit_correction"]["error_ramp"]:
-            self.errors = apply_errors(self.lattice, design4, lay, self.seed, self._params["errors"], scale)
+        rx_inv = pseudo_inverse(rx, params["orbit_correction"]["svd_cut"])
+        ry_inv = pseudo_inverse(ry, params["orbit_correction"]["svd_cut"])
+        for scale in params["orbit_correction"]["error_ramp"]:
+            self.errors = apply_errors(self.lattice, self.design, lay, self.seed, params["errors"], scale)
             self._orbit0 = correct_orbit(
                 self.lattice, lambda o: self._read_all_xy(o, noise), lay.hcors, lay.vkicks, rx_inv, ry_inv,
-                self._params["orbit_correction"]["iterations"], self._orbit0,
+                params["orbit_correction"]["iterations"], self._orbit0,
             )
-        if state == "corrected":
-            correct_coupling_and_dispersion(self, noise, self._params, design_key=design_fingerprint(design),
-                                            model=_ideal_model)
+        if self.state == "corrected":
+            correct_coupling_and_dispersion(self, noise, params, design_key=design_key, model=_ideal_model)
+        return self.lattice, self.errors, self._orbit0
 
     # -- corrector access ---------------------------------------------------
     def correctors(self) -> np.ndarray:

@@ -9,6 +9,7 @@ knob file; :meth:`~tuner.knobs.KnobSet.load` must refuse each with a KnobFileErr
 
 from __future__ import annotations
 
+import functools
 import json
 import zipfile
 from collections.abc import Callable, Iterator, Mapping
@@ -100,12 +101,18 @@ def check_knob_case(path: Path, corrector_names: list[str]) -> tuple[str, str]:
     return "accepted", ""
 
 
-def bad_for(suffix: str, value: Any) -> Any:
-    """``value``, or for a real run parameter whose range admits it, a number above that range."""
+@functools.lru_cache(maxsize=1)
+def _packaged_params() -> dict[str, Any]:
+    """The run parameters of the packaged configuration by suffix (resolving its ring takes seconds)."""
     from tuner.daemon.pv_schema import machine_params
     from tuner.daemon.settings import daemon_settings
 
-    param = next((p for p in machine_params(daemon_settings(None)["machine"]) if p.suffix == suffix), None)
+    return {p.suffix: p for p in machine_params(daemon_settings(None)["machine"])}
+
+
+def bad_for(suffix: str, value: Any) -> Any:
+    """``value``, or for a real run parameter whose range admits it, a number above that range."""
+    param = _packaged_params().get(suffix)
     if param is not None and param.kind is float and isinstance(value, float) and param.low <= value <= param.high:
         return 10.0 * param.high
     return value
