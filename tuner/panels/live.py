@@ -135,8 +135,13 @@ def screenshot(display: Any, path: Path) -> Path:
     return path
 
 
-def close_display(display: Any, timeout: float = 5.0) -> None:
-    """Close ``display`` and delete its widgets, so that pydm closes their channels."""
+def close_display(display: Any, timeout: float = 30.0) -> None:
+    """Close ``display`` and delete its widgets, so that pydm closes their channels.
+
+    Raises:
+        RuntimeError: channels were still open after ``timeout`` s (a later display of the same PVs
+            would share those connections, which may no longer be live).
+    """
     from pydm import data_plugins
     from qtpy.QtCore import QEvent
 
@@ -148,7 +153,9 @@ def close_display(display: Any, timeout: float = 5.0) -> None:
         app.sendPostedEvents(None, QEvent.DeferredDelete)
         return not any(plugin.connections for plugin in data_plugins.plugin_modules.values())
 
-    process_until(closed, timeout)
+    if not process_until(closed, timeout):
+        left = [str(key) for plugin in data_plugins.plugin_modules.values() for key in plugin.connections]
+        raise RuntimeError(f"pydm kept {len(left)} channel(s) open after the display closed: {left[:5]}")
 
 
 def render(panel: Panel, macros: dict[str, str], path: Path, timeout: float) -> list[ChannelState]:
