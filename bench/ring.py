@@ -4,7 +4,9 @@ Measured in one run on one machine (figures vary ~30% with load):
 
 * ``elements``, ``correctors``: the ring's size and its tuning correctors (kickers and skew quads);
 * ``model_build_s``: with a cold cache, the corrected model ring, its surrogate, the Hessian and the
-  knobs (what the daemon builds at its first start);
+  knobs (what the daemon builds at its first start), and ``model_build_parts_s`` its split into
+  ``corrected_state`` (the errors, orbit and coupling corrections with their ideal-ring response),
+  ``surrogate`` and ``hessian_knobs``;
 * ``full_eval_ms``: median ms of one full evaluation (set the tuning correctors,
   6D closed orbit, equilibrium envelope, vertical emittance and beam size);
 * ``ohmi_eval_ms``: the same through pyAT's ``at.ohmi_envelope`` (with its own
@@ -66,7 +68,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     config = load_config(args.config)
 
-    build_s = _cold_model_build(args.seed, config)
+    build_parts_s = _cold_model_build(args.seed, config)
     ring = SimulatedRing(args.seed, config=config)
     nk, ns = len(ring.kicker_names), len(ring.skew_names)
     x0 = ring.correctors()
@@ -121,7 +123,8 @@ def main(argv: list[str] | None = None) -> dict:
         "config": str(args.config) if args.config else None,
         "elements": len(ring.lattice),
         "correctors": nk + ns,
-        "model_build_s": build_s,
+        "model_build_s": sum(build_parts_s.values()),
+        "model_build_parts_s": build_parts_s,
         "full_eval_ms": full_s * 1e3,
         "ohmi_eval_ms": ohmi_s * 1e3,
         "speedup_vs_ohmi": ohmi_s / full_s,
@@ -139,16 +142,20 @@ def _ring_name(config: Path) -> str:
     return config.resolve().parent.name if config.name == "ring.yaml" else config.stem
 
 
-def _cold_model_build(seed: int, config: dict) -> float:
-    """Seconds to build the corrected model, its surrogate, Hessian and knobs with an empty model cache."""
+def _cold_model_build(seed: int, config: dict) -> dict[str, float]:
+    """Seconds to build the corrected model, its surrogate, and the Hessian and knobs with an empty model cache."""
     with tempfile.TemporaryDirectory(prefix="tuner-cold-cache-") as cold:
         before = os.environ.get("TUNER_CACHE_DIR")
         os.environ["TUNER_CACHE_DIR"] = cold
         try:
             t0 = time.perf_counter()
             model = SimulatedRing(seed, "corrected", config=config)
-            build_knobs(model, config=config, surrogate=model.surrogate())
-            return time.perf_counter() - t0
+            t1 = time.perf_counter()
+            surrogate = model.surrogate()
+            t2 = time.perf_counter()
+            build_knobs(model, config=config, surrogate=surrogate)
+            t3 = time.perf_counter()
+            return {"corrected_state": t1 - t0, "surrogate": t2 - t1, "hessian_knobs": t3 - t2}
         finally:
             if before is None:
                 os.environ.pop("TUNER_CACHE_DIR")
