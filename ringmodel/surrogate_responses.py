@@ -101,24 +101,23 @@ class CorrectorResponses:
         forward: list[list[Any]] = [[], []]
         moved = np.empty_like(predicted)
         try:
-            with ring.solver.parsed_once():
-                for j, h in enumerate(steps):
-                    x = x_ref.copy()
-                    x[j] += h
-                    ring.set_correctors(x)
-                    self._solve(orbit0 + predicted[j], held)
-                    tp, *plus = self._probe()
-                    moved[j] = ring.start_orbit - orbit0
-                    forward[0].append((tp.r - ref[0].r) / h)
-                    forward[1].append((tp.a - ref[0].a) / h)
-                    x[j] -= 2 * h
-                    ring.set_correctors(x)
-                    self._solve(orbit0 + moved[j] - 2.0 * predicted[j], held)  # -linear + its second order
-                    tm, *minus = self._probe()
-                    pairs = [(tp.r, tm.r), (tp.a, tm.a), (tp.s, tm.s), (tp.r_x, tm.r_x),
-                             (tp.decrement, tm.decrement), *zip(plus, minus)]
-                    for out, (a, b) in zip(diffs, pairs):
-                        out.append((a - b) / (2 * h))
+            for j, h in enumerate(steps):
+                x = x_ref.copy()
+                x[j] += h
+                ring.set_correctors(x)
+                self._solve(orbit0 + predicted[j], held)
+                tp, *plus = self._probe()
+                moved[j] = ring.start_orbit - orbit0
+                forward[0].append((tp.r - ref[0].r) / h)
+                forward[1].append((tp.a - ref[0].a) / h)
+                x[j] -= 2 * h
+                ring.set_correctors(x)
+                self._solve(orbit0 + moved[j] - 2.0 * predicted[j], held)  # -linear + its second order
+                tm, *minus = self._probe()
+                pairs = [(tp.r, tm.r), (tp.a, tm.a), (tp.s, tm.s), (tp.r_x, tm.r_x),
+                         (tp.decrement, tm.decrement), *zip(plus, minus)]
+                for out, (a, b) in zip(diffs, pairs):
+                    out.append((a - b) / (2 * h))
         finally:
             ring.set_correctors(x_ref)
         return ref, diffs, forward, moved, predicted
@@ -132,15 +131,14 @@ class CorrectorResponses:
         start = orbit0 + self._orbit_steps(x_ref, mats) + second
         forward: list[list[Any]] = [[], []]
         try:
-            with ring.solver.parsed_once():
-                for j, h in enumerate(self._steps(len(x_ref))):
-                    x = x_ref.copy()
-                    x[j] += h
-                    ring.set_correctors(x)
-                    self._solve(start[j], held)
-                    t = mode_terms(ring.envelope())
-                    forward[0].append((t.r - ref.r) / h)
-                    forward[1].append((t.a - ref.a) / h)
+            for j, h in enumerate(self._steps(len(x_ref))):
+                x = x_ref.copy()
+                x[j] += h
+                ring.set_correctors(x)
+                self._solve(start[j], held)
+                t = mode_terms(ring.envelope())
+                forward[0].append((t.r - ref.r) / h)
+                forward[1].append((t.a - ref.a) / h)
         finally:
             ring.set_correctors(x_ref)
         return ref, forward
