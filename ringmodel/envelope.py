@@ -58,7 +58,7 @@ def radiating_elements(ring: at.Lattice) -> np.ndarray:
 
 def _structure(ring: at.Lattice) -> list[Any]:
     """The elements of ``ring`` and their attribute values, in order: what pyAT's parse reads."""
-    return list(chain.from_iterable((e, *vars(e).values()) for e in ring))
+    return [*ring, *chain.from_iterable(map(dict.values, map(vars, ring)))]
 
 
 class OrbitSolver:
@@ -155,13 +155,14 @@ class OrbitSolver:
         """The start orbit refined from ``x0`` by tracking the reference particle alone, with a fixed ``jacobian``.
 
         Stops once the step is below the tolerance times ``QUASI_NEWTON_MARGIN`` (that step taken), or before
-        a step that is not at most half the previous one, or a particle lost (the Newton search reports it).
+        a step that is not at most half the previous one, or at the last orbit tracked before the particle is
+        lost (the Newton search reports a loss).
         """
-        last = np.inf
+        step, last = None, np.inf
         for _ in range(self.max_iterations):
             end = self._track(x0[:, None], self._end)[:, 0, -1]
             if not np.all(np.isfinite(end)):
-                return x0
+                return x0 if step is None else x0 + step
             step = np.linalg.solve(jacobian, end - x0 - theta)
             size = float(np.linalg.norm(step))
             if size > 0.5 * last:
