@@ -118,6 +118,7 @@ def _model_response(ring_json: str, design_key: str, model: ModelFactory) -> np.
 def _compute_model_response(ring_json: str, build: ModelFactory) -> np.ndarray:
     ring_section = json.loads(ring_json)
     model = build(ring_json)
+    model.envelope()  # its closed orbit starts every search below (instead of pyAT's find_orbit6 each time)
     p = coupling_parameters(ring_section.get("coupling_correction"))
     x = model.correctors()
     o0 = _observe(model, p, None)
