@@ -21,10 +21,11 @@ import numpy as np
 from ringconfig import ConfigError
 
 from .cache import cached
-from .envelope import OrbitSolver, equilibrium, radiating_elements
+from .envelope import equilibrium, radiating_elements
 from .lattice import LATTICE_DEFAULTS, build_design_lattice, lattice_parameters
 from .lattice_file import design_from_file, file_digest, file_parameters
 from .layout import GENERATED_FAMILIES, RingLayout
+from .orbit_solver import OrbitSolver
 from .roles import apply_roles, check_families
 
 

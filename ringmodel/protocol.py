@@ -13,9 +13,10 @@ from typing import Any, Protocol
 import at
 import numpy as np
 
-from .envelope import Envelope, OrbitSolver
+from .envelope import Envelope
 from .errors import MachineErrors
 from .layout import RingLayout
+from .orbit_solver import OrbitSolver
 
 
 class RingModel(Protocol):

@@ -25,11 +25,12 @@ from ringconfig import check_keys, load_config
 
 from .correctors import check_corrector_values
 from .coupling_correction import correct_coupling_and_dispersion, coupling_parameters
-from .envelope import Envelope, OrbitSolver, equilibrium, orbit_along, quantum_floor, radiating_elements
+from .envelope import Envelope, equilibrium, orbit_along, quantum_floor, radiating_elements
 from .errors import BPMErrors, MachineErrors, apply_errors, error_parameters, perfect_bpms
 from .design import design_fingerprint, design_parameters, design_ring
 from .layout import RingLayout, role_names
 from .orbit_correction import correct_orbit, orbit_parameters, pseudo_inverse, response_matrices
+from .orbit_solver import OrbitSolver
 from .surrogate import LinearSurrogate
 
 STATES = ("ideal", "uncorrected", "corrected")
@@ -153,7 +154,7 @@ class SimulatedRing:
         """Evaluate the ring at its present correctors and keep the result as its state.
 
         The Newton search starts from the start orbit ``guess`` (and may finish early below the step
-        ``finish``, see :meth:`~ringmodel.envelope.OrbitSolver.solve`); the diffusion rows ``held``
+        ``finish``, see :meth:`~ringmodel.orbit_solver.OrbitSolver.solve`); the diffusion rows ``held``
         are kept fixed (:func:`~ringmodel.envelope.equilibrium`).  Returns the transfer matrices from
         the start to every element entrance.
         """

@@ -21,7 +21,7 @@ class CorrectorResponses:
     damping terms (``quads``)."""
 
     #: Newton steps below this [m, rad] finish the finite differences' orbit searches without another
-    #: tracking (:meth:`~ringmodel.envelope.OrbitSolver.solve`).  Started from the orbit the reference
+    #: tracking (:meth:`~ringmodel.orbit_solver.OrbitSolver.solve`).  Started from the orbit the reference
     #: predicts, the first step is up to 2e-7 for a step up (one more tracking), 2e-9 for the step down
     #: (its second order known from the step up) and 1e-10 in the feed-down's forward differences.
     NEWTON_FINISH = 1e-8

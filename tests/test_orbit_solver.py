@@ -7,7 +7,8 @@ import copy
 import numpy as np
 import pytest
 
-from ringmodel.envelope import OrbitSolver, equilibrium
+from ringmodel.envelope import equilibrium
+from ringmodel.orbit_solver import OrbitSolver
 
 #: Moving the start orbit by 1e-16 m moves the vertical emittance by up to 1.5e-5 relative at the
 #: larger change below (5e-7 at the smaller), the round-off of the central-difference matrices: two
