@@ -23,14 +23,11 @@ which is what the fast surrogate linearises.
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 import at
 import numpy as np
 from at.tracking import diffusion_matrix, internal_lpass
-from at.tracking.atpass import atpass
 from scipy.linalg import solve_sylvester
 
 #: Reduced Compton wavelength-based constant C_q [m] of the quantum-excitation formulas.
@@ -55,92 +52,6 @@ def radiating_elements(ring: at.Lattice) -> np.ndarray:
     return np.array([i for i, e in enumerate(ring) if e.PassMethod.endswith("RadPass")], dtype=int)
 
 
-class OrbitSolver:
-    """Newton search of the 6D closed orbit that also yields the transfer matrices.
-
-    Each iteration tracks the reference particle and twelve offset ones (one
-    step either side in each coordinate) once around the ring, recording them
-    at every element, so that the converged iteration gives the orbit
-    everywhere and, by central differences, the
-    transfer matrix from the start to every element: one tracking call per
-    iteration instead of separate orbit, orbit-along and matrix searches.
-    The fixed-point condition is pyAT's (``find_orbit6``).
-    """
-
-    #: Offsets either side of the orbit: half of pyAT's XYStep / DPStep, as ``find_m66``
-    #: uses, which keeps this and ``ohmi_envelope`` within ~3e-7 of each other.
-    XY_STEP, DP_STEP = 1.5e-8, 1.5e-6
-
-    def __init__(self, ring: at.Lattice, tolerance: float = 1e-12, max_iterations: int = 20):
-        self.ring = ring
-        self.tolerance, self.max_iterations = tolerance, max_iterations
-        length = ring.circumference
-        f_rf = ring.get_rf_frequency()
-        self._harmonic = round(f_rf * length / ring.beta / at.clight)
-        self._theta = np.zeros(6)
-        self._theta[5] = ring.beta * at.clight * self._harmonic / f_rf - length
-        self._steps = np.array([self.XY_STEP] * 4 + [self.DP_STEP] * 2)
-        self._refs = np.arange(len(ring) + 1, dtype=np.uint32)
-        self._holding = self._parsed = False
-
-    @contextlib.contextmanager
-    def parsed_once(self) -> Iterator[None]:
-        """Within this block, parse the lattice for tracking only once.
-
-        pyAT's tracking reads numpy-array attributes (``KickAngle``,
-        ``PolynomA``, ...) through pointers, so in-place changes of corrector
-        strengths are seen without re-parsing.  Valid only while nothing else
-        is tracked in between and no element is added, removed or given a new
-        array: the surrogate's finite differences are such a block.
-        """
-        self._holding, self._parsed = True, False
-        try:
-            yield
-        finally:
-            self._holding = self._parsed = False
-
-    def solve(self, guess: np.ndarray | None, df: float = 0.0,
-              finish: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return (orbit0, orbits (n+1, 6) at every element entrance, matrices (n+1, 6, 6)).
-
-        ``df`` [Hz] shifts the RF frequency (for a dispersion measurement).  A Newton step below
-        ``finish`` [m, rad] (and above the tolerance) is not tracked again: the orbits are moved by
-        the matrices times the step, exact to second order in it, and the matrices kept (their
-        change is of first order in the step).
-        """
-        ring = self.ring
-        if guess is None:
-            guess, _ = at.find_orbit6(ring)
-        x0 = np.array(guess, dtype=float)
-        theta = self._theta.copy()
-        if df:
-            f_rf = ring.get_rf_frequency()
-            theta[5] += ring.beta * at.clight * self._harmonic * (1.0 / (f_rf + df) - 1.0 / f_rf)
-        # Parsing the lattice costs three times the tracking itself; later
-        # iterations track the unchanged lattice, so they reuse the parse.
-        reuse = self._holding and self._parsed
-        for _ in range(self.max_iterations):
-            delta = np.diag(self._steps)
-            parts = np.asfortranarray(np.column_stack([x0, x0[:, None] + delta, x0[:, None] - delta]))
-            out = atpass(ring, parts, 1, refpts=self._refs, energy=ring.energy, particle=ring.particle, reuse=reuse)
-            reuse = self._parsed = True
-            out = out[:, :, :, 0]
-            if not np.all(np.isfinite(out[:, :, -1])):
-                raise at.AtError("no closed orbit: the beam is lost with these settings")
-            end = out[:, :, -1]
-            m66 = (end[:, 1:7] - end[:, 7:]) / (2 * self._steps)
-            step = np.linalg.solve(m66 - np.eye(6), end[:, 0] - x0 - theta)
-            size = np.linalg.norm(step)
-            if size < max(self.tolerance, finish):
-                orbits = out[:, 0, :].T
-                mats = np.transpose(out[:, 1:7, :] - out[:, 7:, :], (2, 0, 1)) / (2 * self._steps)
-                if size >= self.tolerance:
-                    return x0 - step, orbits - mats @ step, mats
-                return x0, orbits, mats
-            x0 = x0 - step
-        raise at.AtError(f"closed orbit did not converge in {self.max_iterations} iterations")
-
-
 def orbit_along(ring: at.Lattice, orbit0: np.ndarray) -> np.ndarray:
     """(n_elements + 1, 6) closed orbit at each element entrance and at the end."""
     out = internal_lpass(ring, orbit0.copy(order="K"), refpts=at.All)
@@ -149,7 +60,8 @@ def orbit_along(ring: at.Lattice, orbit0: np.ndarray) -> np.ndarray:
 
 def equilibrium(ring: at.Lattice, rad: np.ndarray, orbits: np.ndarray, mats: np.ndarray,
                 held: tuple[np.ndarray, np.ndarray] | None = None) -> Envelope:
-    """Equilibrium envelope of the radiating ``ring`` from the orbit and matrices of :class:`OrbitSolver`.
+    """Equilibrium envelope of the radiating ``ring`` from the orbit and matrices of
+    :class:`~ringmodel.orbit_solver.OrbitSolver`.
 
     ``held = (rows, matrices)`` takes the diffusion matrices of those rows of ``rad`` as given
     instead of computing them on the orbit.
