@@ -3,39 +3,12 @@ curvatures."""
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
-from iocsim.testing.ca import caget
-from tests.fixtures.daemon import read_setpoints
 from tuner.daemon.journal import list_runs
 
 pytestmark = pytest.mark.timeout(300)
-
-
-@pytest.fixture
-def op(machine_ioc, ca_ports):
-    import epics
-
-    class Operator:
-        def get(self, suffix, as_string=True):
-            return caget("TUNER:" + suffix, use_monitor=False, as_string=as_string)
-
-        def put(self, suffix, value):
-            epics.caput("TUNER:" + suffix, value, wait=True, timeout=5)
-
-        def wait(self, check, timeout=120.0, what=""):
-            deadline = time.monotonic() + timeout
-            while not check():
-                assert time.monotonic() < deadline, f"{what}: {self.get('MSG')}"
-                time.sleep(0.05)
-
-        def setpoints(self):
-            return read_setpoints(machine_ioc.setpoints)
-
-    return Operator()
 
 
 def test_bo_prior_is_served_and_frozen_while_a_run_is_active(daemon_factory, op):
@@ -44,15 +17,15 @@ def test_bo_prior_is_served_and_frozen_while_a_run_is_active(daemon_factory, op)
     daemon_factory(rcds_max_evals=200)
     pv = epics.PV("TUNER:BO:PRIOR")
     assert pv.wait_for_connection(10) and pv.get_ctrlvars()["enum_strs"] == ("NONE", "MODEL")
-    assert op.get("BO:PRIOR") == "MODEL"  # the default, daemon.run.bo_prior
+    assert op.get("BO:PRIOR", as_string=True) == "MODEL"  # the default, daemon.run.bo_prior
     op.put("BO:PRIOR", "NONE")
-    assert op.get("BO:PRIOR") == "NONE" and "BO prior set to NONE" in op.get("MSG")
+    assert op.get("BO:PRIOR", as_string=True) == "NONE" and "BO prior set to NONE" in op.get("MSG", as_string=True)
     op.put("CMD", "START")
-    op.wait(lambda: int(op.get("NEVAL", as_string=False)) >= 1, what="the RCDS run did not start")
+    op.wait(lambda: int(op.get("NEVAL")) >= 1, what="the RCDS run did not start")
     op.put("BO:PRIOR", "MODEL")
-    assert "refused" in op.get("MSG") and op.get("BO:PRIOR") == "NONE"
+    assert "refused" in op.get("MSG", as_string=True) and op.get("BO:PRIOR", as_string=True) == "NONE"
     op.put("CMD", "ABORT")
-    op.wait(lambda: op.get("STATE") == "IDLE", what="the run did not abort")
+    op.wait(lambda: op.get("STATE", as_string=True) == "IDLE", what="the run did not abort")
     pv.disconnect()
 
 
@@ -62,7 +35,7 @@ def test_a_bo_run_with_the_model_prior_reaches_done_and_restores_exactly(daemon_
     op.put("ALGO", "BO")
     op.put("BO:MAXEVAL", 10)
     op.put("CMD", "START")
-    op.wait(lambda: op.get("STATE") == "DONE", timeout=240, what="BO run did not finish")
+    op.wait(lambda: op.get("STATE", as_string=True) == "DONE", timeout=240, what="BO run did not finish")
     [run] = list_runs(tmp_path / "runs")
     assert run.start["params"]["bo_prior"] == "MODEL"
     # the archived BO summaries carry the fitted bowl once there are observations to fit it to
@@ -70,7 +43,7 @@ def test_a_bo_run_with_the_model_prior_reaches_done_and_restores_exactly(daemon_
     assert priors[0] is None and priors[-1] is not None and np.isfinite(priors[-1]["scale"])
     assert run.best()["beam_size"] <= run.initial_beam_size
     op.put("CMD", "RESTORE")
-    op.wait(lambda: "restored" in op.get("MSG"), what="RESTORE")
+    op.wait(lambda: "restored" in op.get("MSG", as_string=True), what="RESTORE")
     np.testing.assert_array_equal(op.setpoints(), before)
     np.testing.assert_array_equal(run.start["initial"], before)
 
@@ -85,7 +58,7 @@ def test_model_prior_is_refused_at_start_for_knobs_without_curvatures(daemon_fac
     op.put("ALGO", "CHAIN")
     op.put("CHAIN", "SCAN,BO")
     op.put("CMD", "START")
-    op.wait(lambda: "BO:PRIOR is MODEL" in op.get("MSG"), timeout=30, what="START was not refused")
-    assert "START refused" in op.get("MSG") and op.get("STATE") == "IDLE"
+    op.wait(lambda: "BO:PRIOR is MODEL" in op.get("MSG", as_string=True), timeout=30, what="START was not refused")
+    assert "START refused" in op.get("MSG", as_string=True) and op.get("STATE", as_string=True) == "IDLE"
     assert list_runs(tmp_path / "runs") == []
     np.testing.assert_array_equal(op.setpoints(), before)

@@ -40,8 +40,7 @@ def ca(machine_ioc):
             return get("TUNER:" + suffix, as_string=as_string)
 
         def put(self, suffix, value):
-            epics.caput("TUNER:" + suffix, value, wait=True, timeout=5)
-            time.sleep(0.1)
+            epics.caput("TUNER:" + suffix, value, wait=True, timeout=5)  # completes once in effect
 
         def setpoints(self):
             return read_setpoints(machine_ioc.setpoints)

@@ -3,34 +3,12 @@
 from __future__ import annotations
 
 import math
-import time
 
 import pytest
 
-from iocsim.testing.ca import caget
 from tuner.daemon.journal import list_runs
 
 pytestmark = pytest.mark.timeout(300)
-
-
-@pytest.fixture
-def op(ca_ports):
-    import epics
-
-    class Operator:
-        def get(self, suffix, as_string=False):
-            return caget("TUNER:" + suffix, use_monitor=False, as_string=as_string)
-
-        def put(self, suffix, value):
-            epics.caput("TUNER:" + suffix, value, wait=True, timeout=5)
-
-        def wait(self, check, timeout=120.0, what=""):
-            deadline = time.monotonic() + timeout
-            while not check():
-                assert time.monotonic() < deadline, f"{what}: {self.get('MSG', as_string=True)}"
-                time.sleep(0.05)
-
-    return Operator()
 
 
 def test_best_counts_the_initial_measurement_on_the_pv_in_the_archive_and_in_runs_list(daemon_factory, op,
@@ -61,7 +39,7 @@ def test_percent_only_rises_while_ga_re_measurements_are_added(daemon_factory, o
     nplan.wait_for_connection(10)
     op.put("CMD", "START")
     op.wait(lambda: op.get("STATE", as_string=True) == "DONE", what="GA run did not finish")
-    time.sleep(0.5)
+    op.wait(lambda: seen and seen[-1] == 100.0, timeout=30, what=f"PERCENT's monitor never showed 100: {seen[-3:]}")
     pv.disconnect()
     nplan.disconnect()
     assert max(plans) > 6 * 4, "the run asked no re-measurements: the check below would be void"
@@ -101,7 +79,7 @@ def test_a_chain_started_by_pv_writes_runs_its_stages_in_order_and_shows_each(da
     pv.wait_for_connection(10)
     op.put("CMD", "START")
     op.wait(lambda: op.get("STATE", as_string=True) == "DONE", timeout=240, what="chain did not finish")
-    time.sleep(0.3)
+    op.wait(lambda: "RCDS" in stages, timeout=30, what=f"STAGE's monitor never showed RCDS: {stages}")
     pv.disconnect()
     [run] = list_runs(tmp_path / "runs")
     seen = [e["stage"] for e in run.evaluations]
