@@ -3,7 +3,7 @@
 Times the ring construction, the surrogate (linear response) build, the
 Gauss-Newton Hessian with its eigendecomposition, and a save/load round trip,
 for a few seeds: wall seconds, and under ``cpu_s`` the process's CPU seconds, which a
-shared machine's load changes much less.  With ``--full-fd`` it also computes the full 81 x 81
+shared machine's load changes much less.  With ``--full-fd`` it also computes the full corrector x corrector
 central finite-difference Hessian of the first seed's full ring (about 6600
 evaluations, minutes) and compares it with Gauss-Newton.
 Run: ``.venv/bin/python bench/knobs.py [--seeds 1 2] [--state corrected] [--full-fd]``.

@@ -12,7 +12,7 @@ Starts a CA repeater, the soft IOC (``iocsim``, caproto or EPICS base via ``--se
 * **fuzz**: ``--fuzz-cases`` bad writes to the writable ``TUNER:`` PVs, counting daemon crashes and
   refused writes that changed a PV or the state;
 * **load**: the evaluation rate of RCDS runs of ``--load-evaluations`` with ``--clients`` EPICS
-  base ``camonitor`` processes on every ``TUNER:`` PV, the 81 setpoints and the VBSM, against the
+  base ``camonitor`` processes on every ``TUNER:`` PV, every setpoint and the VBSM, against the
   rate of the runs without them on either side: the clients placed as on other hosts in
   ``--load-cycles`` runs (``rate_drop``, the median of their drops; ``rate_drop_cycles`` each)
   and as terminals of this host in one (``rate_drop_equal_share``; iocsim/testing/monitors.py says how);

@@ -6,7 +6,7 @@ with VBSM noise on (``ringmodel.vbsm.VBSMNoise``, the ``ioc`` section's
 defaults) and the paper's averaging rule for every measurement:
 
 * ``rcds_knobs8``    - RCDS over the first 8 knobs (conjugate directions = the genes);
-* ``rcds_magnets81`` - RCDS over the 81 raw correctors (identity directions);
+* ``rcds_magnets81`` - RCDS over all the raw correctors (identity directions);
 * ``scan_knobs8``    - the paper's one-pass scan of the first 8 knobs (step 2/7 of k15);
 * ``bo_knobs8``, ``bo_knobs16`` - trust-region BO (``tuner.algorithms.BO``, the
   ``algorithms.bo`` defaults) over the first 8 or 16 knobs;
@@ -46,7 +46,7 @@ as infinite).
 
 Run: ``.venv/bin/python bench/tuning.py [--seeds 1 ... 10] [--state uncorrected] [--model ring|surrogate]
 [--knob-source same|model|both] [--methods ...]`` (default ring, both and every method: the full pyAT model,
-several hours on 2 shared cores; RCDS on the 81 magnets is the largest part).
+several hours on 2 shared cores; RCDS on all the magnets is the largest part).
 Prints the JSON (``d["same"][method]``, ``d["model"][method]``: each method's summary) and writes
 ``bench/results/tuning.json``.
 """

@@ -5,7 +5,7 @@
   put-with-callback.
 * Responses are corked: those produced in one pass of the event loop leave in
   one TCP send, instead of one send (and one client wake-up) per response;
-  that cut the time a burst of 81 puts takes to confirm by about 10% here.
+  that cut the time a burst of puts to every corrector takes to confirm by about 10% here.
 * A value update is serialised once per data type and count for all the
   subscribers of a channel, not once per subscriber, and written straight into
   each subscriber's corked send: with 100 monitoring clients, caproto's own
@@ -108,7 +108,7 @@ class CorkedCircuit(VirtualCircuit):
         responses; while the transport is congested, hold it instead, replacing the subscription's
         older held update, until the transport drains (updates of one subscription never overtake).
 
-        It runs once per subscriber of every update (8,100 times for a write of 81 setpoints watched by
+        It runs once per subscriber of every update (8,100 times for a write of every setpoint watched by
         100 clients), so the common case touches no more than it must; :meth:`_flush` skips a closed
         transport."""
         transport = self.client.writer.transport

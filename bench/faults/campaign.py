@@ -26,7 +26,7 @@ from tuner.daemon.journal import SUFFIX, load_run, unfinished_runs
 
 #: Longest wait for the daemon to react to a fault, for a command to take effect, for a run to end [s].
 REACT, SETTLE, FINISH = 30.0, 15.0, 120.0
-#: Longest wait for a restore to be held: it moves in max_step writes of 81 puts each, seconds apiece at load 40.
+#: Longest wait for a restore to be held: it moves in max_step writes of a put per tuning corrector each, seconds apiece at load 40.
 RESTORE_WAIT = 60.0
 ENDED = ("IDLE", "DONE", "FAULT")
 

@@ -71,7 +71,7 @@ class Operator:
                                                    and v != first, within))
 
     def setpoints(self) -> np.ndarray:
-        """The 81 corrector setpoints as the IOC holds them [PV units]; NaN where one does not answer."""
+        """The corrector setpoints as the IOC holds them [PV units]; NaN where one does not answer."""
         values = epics.caget_many(SETPOINTS, timeout=TIMEOUT, connection_timeout=TIMEOUT)
         return np.array([np.nan if v is None else float(v) for v in values])
 
@@ -118,7 +118,7 @@ class Operator:
         return list(ca.get_enum_strings(chid) or [])
 
     def write_setpoints(self, values: np.ndarray, timeout: float = 10.0) -> bool:
-        """Put all 81 setpoints at once (the harness resetting the machine between runs)."""
+        """Put all the corrector setpoints at once (the harness resetting the machine between runs)."""
         chids = [ca.create_channel(name, connect=True, auto_cb=False) for name in SETPOINTS]
         if not all(ca.connect_channel(chid, timeout=TIMEOUT) for chid in chids):
             return False

@@ -37,7 +37,7 @@ IOC_SEED = 3
 #: Magnet ramp time and VBSM rate of the campaign IOC: fast runs.
 SETTLE_TIME, VBSM_RATE = 0.02, 50.0
 #: The daemon's put-completion timeout [s]; ``slow_completion`` ramps slower than this.
-WRITE_TIMEOUT = 4.0  # at load 40 on 2 cores the caproto IOC has taken over 2 s to complete 81 puts
+WRITE_TIMEOUT = 4.0  # at load 40 on 2 cores the caproto IOC has taken over 2 s to complete a put to every corrector
 READY_TIMEOUT = 120.0
 #: The campaign machine's corrector setpoint PVs and names: those of the packaged configuration's ring.
 _MACHINE = daemon_settings(load_config(None))["machine"]

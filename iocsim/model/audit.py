@@ -2,7 +2,7 @@
 
 One JSON object per line, appended and flushed as each write is decided::
 
-    {"time": "2026-12-17T09:41:07.512331Z", "server": "epics", "pv": "CESR:VKICK:05:SP",
+    {"time": "2026-12-17T09:41:07.512331Z", "server": "epics", "pv": "SR:VKICK:05:SP",
      "asked": 2500.0, "held": 2000.0, "user": "tuner", "host": "ctrl1",
      "accepted": true, "reason": "clamped to DRVH 2000"}
 

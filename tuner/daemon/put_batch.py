@@ -16,7 +16,7 @@ class PutBatch:
     """Puts with completion callbacks to many double channels, issued back to back.
 
     pyepics' ``PV.put`` polls the CA client library for at least 0.1 ms after
-    every put, which alone makes 81 pipelined puts take 15 ms or more.  Here the
+    every put, which alone makes a pipelined put to every corrector take 15 ms or more.  Here the
     puts go to libca directly (``ca_array_put_callback``), are flushed once,
     and the completions are counted as libca delivers them, with the status the
     server returned: a write the server refused (e.g. beyond its drive limits)

@@ -1,7 +1,7 @@
 """Knob sets built from a model lattice, kept in a file keyed by everything that shapes them.
 
 A model is a misaligned ring of its own error seed and correction state
-(never the machine).  Building its 81 knobs takes tens of seconds, so the
+(never the machine).  Building its knobs takes tens of seconds, so the
 daemon and the studies keep them on disk; the key hashes the seed, the state,
 the ``ring`` and ``knobs`` configuration sections and the source of the code
 that builds them (``iocsim``, ``tuner.knobs``), so a changed model is never

@@ -19,7 +19,7 @@ from .executor import Execution, RunStats
 
 @dataclass(frozen=True)
 class StudyContext:
-    """Shipped once to every worker: the configuration sections and the model knobs (81 eigen-knobs)."""
+    """Shipped once to every worker: the configuration sections and the model knobs (an eigen-knob per corrector)."""
 
     config: Mapping[str, Any]
     knobs: Any

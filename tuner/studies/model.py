@@ -26,7 +26,7 @@ def model_knobs_path(out_dir: Path, seed: int, state: str, config: Mapping[str, 
 
 
 def model_knobs(out_dir: Path, seed: int, state: str, config: Mapping[str, Any] | None) -> KnobSet:
-    """All 81 eigen-knobs of the model ring (``seed``, ``state``), from ``out_dir`` if already built."""
+    """Every eigen-knob of the model ring (``seed``, ``state``), from ``out_dir`` if already built."""
     path = model_knobs_path(out_dir, seed, state, config)
     return load_or_build(path, seed, state, config, provenance={"model_seed": seed, "model_state": state})[0]
 
@@ -65,12 +65,12 @@ class TunedLattice:
         self.max_range_ratio = 0.0
 
     def set_change(self, change: np.ndarray) -> None:
-        """Set the correctors to the start plus ``change`` (81 values, kicks [rad], skews [1/m])."""
+        """Set the correctors to the start plus ``change`` (a value per corrector, kicks [rad], skews [1/m])."""
         self.max_range_ratio = max(self.max_range_ratio, float(np.max(np.abs(change) / self.limits)))
         self.model.set_correctors(self.start + change)
 
     def evaluate(self, changes: np.ndarray, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Noiseless beam sizes [m] (k,) and undulator readings [m] (k x 3) of ``changes`` (k x 81) from the start."""
+        """Noiseless beam sizes [m] (k,) and undulator readings [m] (k x 3) of ``changes`` (k x correctors) from the start."""
         changes = np.atleast_2d(changes)
         sizes, orbits = np.empty(len(changes)), []
         for i, change in enumerate(changes):

@@ -5,7 +5,7 @@ the model for the new beam and publishes the readings.  As root (or with a high
 enough ``RLIMIT_RTPRIO``) EPICS base runs every thread it starts ``SCHED_FIFO``,
 rsrv's included, while the loop stays a normal thread.  With every server thread
 on one CPU (``--cpu N``) and 100 monitoring clients, rsrv's event threads then
-took that CPU for each burst of 81 puts (8,100 updates to send) before the loop
+took that CPU for each burst of puts to every corrector (8,100 updates to send) before the loop
 could apply the puts and start the model: the clients' fan-out lay on every
 evaluation's path, and a real ring does not wait for its IOC's CA server.
 :func:`run_loop_real_time` gives the loop the priority of the threads that take a
@@ -15,7 +15,7 @@ that asked for a higher Channel Access priority (the daemon does,
 ``daemon.machine.ca_priority``), so that its puts are taken in one burst rather
 than with one wake-up of the loop per put.  Unpinned, the loop is left a normal
 thread: on the other CPU a real-time loop took the GIL from the put thread
-during each burst (81 puts under load: 34 ms against 22 ms, IOC CPU per
+during each burst (every corrector's put under load: 34 ms against 22 ms, IOC CPU per
 evaluation 0.14 s against 0.09 s).
 """
 

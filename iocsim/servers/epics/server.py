@@ -191,7 +191,7 @@ class EpicsIOC(MachineServer):
         def at_once(value: float) -> bool:
             """With no ramp (settle time 0) the magnet is where it was put at once: the put completes on
             EPICS' thread, and the loop applies it (readback, model request) next, in put order, a burst
-            of puts in one pass.  A round trip through the loop per put made 81 puts take 2.5 times as long."""
+            of puts in one pass.  A round trip through the loop per put made a put to every corrector take 2.5 times as long."""
             if self.machine.bank.settle_time > 0:
                 return False
             self._applying.append((update, value))

@@ -4,7 +4,7 @@ pythonSoftIOC's device support enters Python through ctypes callbacks.  On a
 thread Python did not start (rsrv's CAS-client threads) ctypes creates a Python
 thread state at every call and deletes it on return (``PyGILState_Ensure`` and
 ``PyGILState_Release``, whose count falls back to zero).  On the put path of a
-setpoint that was most of the put's cost: 81 puts took 11 ms, 7.5 ms with the
+setpoint that was most of the put's cost: a put to every corrector took 11 ms, 7.5 ms with the
 thread state kept.  :func:`keep` takes one more ``PyGILState_Ensure`` on the
 calling thread, so that its state outlives the callback, and registers the
 matching release with ``epicsAtThreadExit``: a thread that ends (the circuit of
