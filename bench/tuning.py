@@ -11,11 +11,13 @@ defaults) and the paper's averaging rule for every measurement:
 * ``bo_knobs8``, ``bo_knobs16`` - trust-region BO (``tuner.algorithms.BO``, the
   ``algorithms.bo`` defaults) over the first 8 or 16 knobs;
 * ``chain_scan_rcds_knobs8`` - the chain SCAN,RCDS over the first 8 knobs;
-* ``bo_model_knobs8``, ``bo_model_knobs16`` - the same BO with the model prior: ``prior_hessian`` the knobs'
-  curvatures (``KnobSet.eigenvalues``, the model emittance's Hessian in knob amplitudes);
-* ``bo_model_knobs8_curv0.5``, ``bo_model_knobs8_curv2`` - that prior with every curvature x0.5, x2;
-* ``bo_model_knobs8_rot`` - that prior with the 8 curvatures permuted (the permutation, never the
-  identity, drawn from the seed).
+* ``bo_model_knobs8``, ``bo_model_knobs16`` - the same BO with the model prior: ``prior_hessian`` the knob
+  set's model Hessian of the squared beam size in knob amplitudes (``KnobSet.size_curvature()``, what the
+  daemon gives BO);
+* ``bo_model_knobs8_curv0.5``, ``bo_model_knobs8_curv2`` - that prior with every curvature (eigenvalue)
+  x0.5, x2;
+* ``bo_model_knobs8_rot`` - that prior with the first 8 knobs permuted (rows and columns; the permutation,
+  never the identity, drawn from the seed).
 
 Knob source (``--knob-source``): ``same`` builds each seed's knobs from that
 seed's own ring (the best case); ``model`` builds them once from the daemon's
@@ -185,21 +187,21 @@ def knob_set_name(method: str) -> str:
 
 
 def prior_hessian(method: str, knobs: KnobSet, seed: int) -> np.ndarray | None:
-    """The prior's Hessian (diagonal, knob amplitudes) a BO method is given, distorted as its name says."""
+    """The prior's Hessian (knob amplitudes, beam size in metres) a BO method is given, distorted as its name says."""
     if method not in PRIOR_METHODS:
         return None
-    curvature = np.array(knobs.eigenvalues, dtype=float)
+    hessian = knobs.size_curvature()
     if method.endswith("_curv0.5"):
-        curvature *= 0.5
+        hessian *= 0.5
     elif method.endswith("_curv2"):
-        curvature *= 2.0
+        hessian *= 2.0
     elif method.endswith("_rot"):
         rng = np.random.default_rng([seed, 28])
-        order = np.arange(8)
-        while np.array_equal(order, np.arange(8)):
-            order = rng.permutation(8)
-        curvature[:8] = curvature[:8][order]
-    return curvature
+        order = np.arange(hessian.shape[0])
+        while np.array_equal(order[:8], np.arange(8)):
+            order[:8] = rng.permutation(8)
+        hessian = hessian[np.ix_(order, order)]
+    return hessian
 
 
 def build_model(seed: int, state: str, kind: str) -> tuple[SimulatedRing, Any]:

@@ -134,6 +134,22 @@ def test_a_wrong_prior_falls_back_to_the_constant_mean_model():
     assert not any(used)
 
 
+def test_the_bowl_is_trusted_until_leave_one_out_can_judge_it():
+    # the cone of the test above: once there are more observations than the bowl's 6 coefficients, the
+    # leave-one-out density decides (against the bowl here); before, every proposal uses the bowl
+    problem = Problem.symmetric([1.0, 1.0, 1.0, 1.0])
+    opt = BO(problem, np.zeros(4), noise=1e-3, rng=np.random.default_rng(0), prior_hessian=[1.0, 100.0, 1.0, 0.01],
+             output_power=1.0, max_eval=25)
+    used = {}
+    while not opt.done:
+        x = opt.ask()[0]
+        if "prior" in opt.summary():
+            used[opt.n_evaluations] = opt.summary()["prior"]["used"]
+        opt.tell([[1.0 + float(np.abs(np.sin(3 * (x - 0.2))).sum())]])
+    assert all(used[n] for n in used if n < 6) and any(n < 6 for n in used)
+    assert not all(used[n] for n in used if n >= 6)
+
+
 def test_prior_hessian_bad_input_is_refused():
     problem = Problem.symmetric([1.0, 1.0])
     for bad, words in (([1.0], "shape"), ([[1.0, 0.5], [0.0, 1.0]], "symmetric"), ([1.0, -1.0], "positive"),

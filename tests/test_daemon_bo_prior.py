@@ -1,5 +1,5 @@
 """TUNER:BO:PRIOR through the daemon and the soft IOC: served, frozen during a run, reaching BO, refused without
-curvatures."""
+a model Hessian of the beam size."""
 
 from __future__ import annotations
 
@@ -62,3 +62,22 @@ def test_model_prior_is_refused_at_start_for_knobs_without_curvatures(daemon_fac
     assert "START refused" in op.get("MSG", as_string=True) and op.get("STATE", as_string=True) == "IDLE"
     assert list_runs(tmp_path / "runs") == []
     np.testing.assert_array_equal(op.setpoints(), before)
+
+
+def test_the_model_prior_is_the_beam_size_hessian_in_the_runs_units_and_reaches_bo(raw_knob_file):
+    from dataclasses import replace
+
+    from tuner.daemon.run_plan import make_optimizer, model_prior
+    from tuner.knobs import KnobSet
+
+    knobs = KnobSet.load(raw_knob_file).subset(4)
+    prior = model_prior(knobs, 1e-6)  # beam size in um: m^2 -> um^2
+    np.testing.assert_allclose(prior, knobs.size_curvature() * 1e12, rtol=1e-12)
+    params = {"algorithm": "BO", "rcds_range": 2.0, "rcds_step": 1.0, "bo_max_evals": 20, "bo_prior": "MODEL"}
+    bo = make_optimizer(params, knobs.k15, 0.1, seed=1, step_fraction=2 / 7, prior_hessian=prior)
+    span = 4.0 * knobs.k15  # the box is +-rcds_range k15; BO holds the Hessian in its unit box
+    np.testing.assert_allclose(bo._hessian, span[:, None] * prior * span[None, :], rtol=1e-12)
+    assert make_optimizer({**params, "bo_prior": "NONE"}, knobs.k15, 0.1, seed=1, step_fraction=2 / 7,
+                          prior_hessian=prior)._hessian is None
+    assert model_prior(replace(knobs, size_hessian=None), 1e-6) is None
+    assert model_prior(replace(knobs, size_hessian=-knobs.size_hessian), 1e-6) is None  # not positive definite

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from tuner.knobs import KnobFileError, KnobSet
-from tuner.knobs.hessian import finite_difference_hessian, full_finite_difference_hessian, gauss_newton_hessian
+from tuner.knobs.hessian import (finite_difference_hessian, full_finite_difference_hessian, gauss_newton_hessian,
+                                 squared_beam_size)
 from tuner.knobs.optics import count_crests
 from tuner.knobs.plots import knob_wave
 
@@ -87,6 +88,25 @@ def test_gauss_newton_matches_finite_differences_on_the_full_ring(ring_knobs, kn
     np.testing.assert_allclose(fd_values[::-1], ring_knobs.eigenvalues[:n], rtol=0.02)
     # leading eigenvector: the FD one lies along GN knob 1 (unit vectors in knob space)
     assert abs(fd_vectors[0, -1]) > 0.999
+
+
+def test_the_beam_size_hessian_matches_the_full_ring_and_is_not_diagonal_in_the_knobs(ring_knobs, knobs_ring):
+    """The knob set's Hessian of the squared beam size (central differences on the surrogate) against
+    central differences of the full ring along the first 4 knobs (steps of k15; 21 full evaluations).
+
+    The monitor sees the local coupling and dispersion besides the emittance: the knobs that diagonalise
+    the emittance leave off-diagonal curvature in the beam size (that is why BO's prior uses this matrix).
+    """
+    n = 4
+    amplitude = ring_knobs.k15[:n]
+    fd = finite_difference_hessian(knobs_ring, ring_knobs.vectors[:, :n] * amplitude,
+                                   squared_beam_size) / np.outer(amplitude, amplitude)
+    model = ring_knobs.size_curvature()[:n, :n]
+    assert np.linalg.norm(fd - model) / np.linalg.norm(model) < 0.05
+    unit = ring_knobs.subset(8).size_curvature() * np.outer(ring_knobs.k15[:8], ring_knobs.k15[:8])
+    off_diagonal = np.abs(unit - np.diag(np.diag(unit))).max()
+    assert off_diagonal > 0.1 * np.diag(unit).mean()
+    assert np.linalg.eigvalsh(unit).min() > 0
 
 
 def test_full_finite_difference_hessian_of_the_surrogate_is_gauss_newton_at_the_reference(knobs_surrogate, ring_knobs):

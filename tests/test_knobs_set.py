@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -219,3 +220,24 @@ def test_count_crests_counts_positive_lobes_around_the_ring():
     assert count_crests(np.arange(5.0), np.array([1.0, -1.0, 1.0, -1.0, 1.0])) == 2  # ends join
     assert count_crests(np.arange(3.0), -np.ones(3)) == 0
     assert count_crests(np.arange(3.0), np.ones(3)) == 1
+
+
+def test_size_hessian_is_carried_through_derived_sets_and_the_file(knobs, hessian, tmp_path):
+    assert knobs.size_curvature() is None  # a set built without a model of the beam size has none
+    rng = np.random.default_rng(11)
+    size = hessian * 30.0 + 1e-3 * np.diag(rng.random(81)) * np.abs(hessian).max()  # another PSD matrix
+    ks = replace(knobs, size_hessian=size)
+    full = ks.size_curvature()
+    tol = 1e-12 * np.abs(full).max()
+    np.testing.assert_allclose(full, ks.vectors.T @ size @ ks.vectors, rtol=1e-10, atol=tol)
+    np.testing.assert_allclose(ks.subset(8).size_curvature(), full[:8, :8], rtol=1e-12, atol=tol)
+    q = sylvester_hadamard(8)
+    np.testing.assert_allclose(ks.mixed().size_curvature(), q.T @ full[:8, :8] @ q, rtol=1e-9, atol=tol)
+    magnets = size * np.outer(ks.scales, ks.scales)
+    np.testing.assert_allclose(ks.magnets().size_curvature(), magnets, rtol=1e-10, atol=1e-12 * np.abs(magnets).max())
+    back = KnobSet.load(ks.save(tmp_path / "size.npz"), NAMES)
+    np.testing.assert_array_equal(back.size_hessian, size)
+    with pytest.raises(ValueError, match="size_hessian must have shape"):
+        replace(knobs, size_hessian=size[:80, :80])
+    with pytest.raises(ValueError, match="size_hessian must be finite"):
+        replace(knobs, size_hessian=np.full((81, 81), np.nan))

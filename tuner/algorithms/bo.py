@@ -14,6 +14,10 @@ within the box, at most ``length_max`` of each gene's range.
 With ``prior_hessian`` (the expected Hessian of the modelled value in gene
 coordinates) the GP's prior mean is the bowl ``c + s (x - m)^T H (x - m)``
 of :mod:`.quadratic`, its offset, scale and centre fitted with the kernel.
+Once there are more observations than the bowl has coefficients, each
+proposal uses whichever of the bowl and the constant-mean GP predicts the
+observations better when each is left out (leave-one-out density); before,
+the bowl.
 
 A setting told as ``inf`` (the beam was lost) is not fitted: the box halves
 at once and a ball around the lost point, reaching ``lost_radius`` of the way
@@ -71,8 +75,10 @@ class BO:
         prior_mean: the GP's constant prior mean, ``"max"`` or ``"mean"`` of the modelled values.
         prior: priors and bounds of the GP hyperparameters.
         prior_hessian: expected Hessian of the modelled value (``value ** output_power``) in gene coordinates,
-            ``(n_dim,)`` for a diagonal or ``(n_dim, n_dim)``, positive definite; its scale does not matter. When
-            given, the prior mean is the fitted bowl of that shape (``prior_mean`` is not used).
+            ``(n_dim,)`` for a diagonal or ``(n_dim, n_dim)``, positive definite, in the units of the modelled
+            value per gene squared (the fitted scale starts at 1 with a vague prior: a Hessian off by a modest
+            factor costs little, one off by orders of magnitude delays the fit). When given, the prior mean is
+            the fitted bowl of that shape (``prior_mean`` is not used).
     """
 
     def __init__(self, problem: Problem, x0: Any, noise: float = 0.0, *, rng: np.random.Generator | None = None,
@@ -204,7 +210,11 @@ class BO:
         y = np.array(self._y)
         if self._hessian is not None and len(self._x) > 1:
             bowl = self._bowl_model(y, fit)
-            if fit:
+            if fit and len(self._x) < self.problem.n_dim + 2:
+                # a left-out point's prediction would rest on fewer points than the bowl has coefficients
+                # (offset, gradient, scale): leave-one-out cannot judge the bowl yet, so the model is trusted
+                self._bowl_chosen = True
+            elif fit:
                 plain = self._plain_model(y, fit)
                 self._bowl_chosen = bowl.loo_log_density() >= plain.loo_log_density()
             return bowl if self._bowl_chosen else self._plain_model(y, False)

@@ -21,7 +21,7 @@ from tuner.daemon.journal import RunInfo
 from tuner.daemon.machine import Machine
 from tuner.daemon.probe import Probe
 from tuner.daemon.run_archive import RunArchive, close_unfinished
-from tuner.daemon.run_plan import Prepared, evaluation_budget, make_optimizer, planned_evaluations
+from tuner.daemon.run_plan import Prepared, evaluation_budget, make_optimizer, model_prior, planned_evaluations
 from tuner.daemon.run_state import RunState
 from tuner.daemon.safety import UnsafeMove
 
@@ -80,7 +80,8 @@ class RunActions:
         self.publish(INITIAL=first["beam_size"], BEST=run.best_size)  # the initial setting counts as best
         noise = first["stderr"] if np.isfinite(first["stderr"]) else 0.0
         run.optimizer = make_optimizer(params, knobs.k15, noise, seed=params["seed"],
-                                       step_fraction=knobs.step_rule.step_fraction, curvatures=knobs.eigenvalues)
+                                       step_fraction=knobs.step_rule.step_fraction,
+                                       prior_hessian=model_prior(knobs, self.settings["machine"]["vbsm_scale"]))
         self.publish(STAGE=run.kind.stage(run))
         self.say(f"run {journal.run_id} started: {params['algorithm']} on {knobs.count} knobs, "
                  f"initial beam size {first['beam_size']:.3f} {self.units}{plan.note}")

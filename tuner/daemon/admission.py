@@ -22,7 +22,7 @@ from tuner.daemon.journal import RunInfo
 from tuner.daemon.knob_source import load_knob_file
 from tuner.daemon.machine import Machine
 from tuner.daemon.resume import replay
-from tuner.daemon.run_plan import Prepared, knob_bound, make_optimizer
+from tuner.daemon.run_plan import Prepared, knob_bound, make_optimizer, model_prior
 from tuner.daemon.run_state import RunState
 from tuner.daemon.safety import Limits
 from tuner.daemon.settings import ALGORITHMS
@@ -103,12 +103,13 @@ class Admission:
             raise Refused(f"START refused: the algorithm is {algorithm}, not one of {', '.join(ALGORITHMS)}")
         knobs = run_knobs(params, loaded).subset(params["n_knobs"])
         stages = parse_stages(params["chain"]) if algorithm == "CHAIN" else [algorithm]
-        curvatures = np.asarray(knobs.eigenvalues, dtype=float)
-        usable = np.isfinite(curvatures) & (curvatures > 0)
-        if "BO" in stages and params.get("bo_prior") == "MODEL" and not np.all(usable):
-            raise Refused("START refused: BO:PRIOR is MODEL but the knob set has no model curvature for every knob "
-                          f"({int(np.sum(~usable))} of {knobs.count} missing or not positive); set BO:PRIOR to NONE "
-                          "or load knobs built from a model")
+        if ("BO" in stages and params.get("bo_prior") == "MODEL"
+                and model_prior(knobs, self.settings["machine"]["vbsm_scale"]) is None):
+            why = ("has no model Hessian of the beam size (a set built without a model, or by an older version)"
+                   if knobs.size_curvature() is None else
+                   f"has a model Hessian of the beam size that is not positive definite on its {knobs.count} knobs")
+            raise Refused(f"START refused: BO:PRIOR is MODEL but the knob set {why}; set BO:PRIOR to NONE or load "
+                          "knobs built from a model")
         self.machine.check()
         initial = self.machine.read_setpoints()
         self.limits.check(initial, "initial setting")
@@ -157,7 +158,8 @@ class Admission:
                           "DISCARD it")
         noise = first["stderr"] if np.isfinite(first["stderr"]) else 0.0
         optimizer = make_optimizer(params, knobs.k15, noise, seed=params["seed"],
-                                   step_fraction=knobs.step_rule.step_fraction, curvatures=knobs.eigenvalues)
+                                   step_fraction=knobs.step_rule.step_fraction,
+                                   prior_hessian=model_prior(knobs, self.settings["machine"]["vbsm_scale"]))
         pending, told = replay(optimizer, run.evaluations)
         self.machine.check()
         self.check_drive_limits("RESUME")

@@ -143,8 +143,8 @@ TEXT_PARAMETERS: tuple[PV, ...] = (
        "unknown stage is refused", writable=True, key="chain", limits_doc="stages RCDS, SCAN, BO separated by commas",
        label="Chain stages (ALGO CHAIN)"),
     PV("BO:PRIOR", ENUM, "prior mean of BO runs and BO chain stages (default `daemon.run.bo_prior`): MODEL, the "
-       "bowl of the knob set's model curvatures (docs/algorithms.md), or NONE; START refuses MODEL for a knob set "
-       "without a positive curvature on every knob", choices=BO_PRIORS, writable=True, key="bo_prior",
+       "bowl of the knob set's model Hessian of the squared beam size (docs/algorithms.md), or NONE; START "
+       "refuses MODEL for a knob set without one (positive definite)", choices=BO_PRIORS, writable=True, key="bo_prior",
        label="BO prior"),
 )
 

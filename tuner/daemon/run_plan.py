@@ -28,8 +28,18 @@ def make_limits(settings: Mapping[str, Any], pvs: list[str]) -> Limits:
     ])
 
 
+def model_prior(knobs: Any, vbsm_scale: float) -> np.ndarray | None:
+    """The knob set's model Hessian of the squared beam size in a run's coordinates (knob amplitudes; the
+    beam size in PV units, ``vbsm_scale`` metres each), or None when the set has none or it is not
+    positive definite."""
+    hessian = knobs.size_curvature()
+    if hessian is None or not np.all(np.isfinite(hessian)) or np.linalg.eigvalsh(hessian).min() <= 0:
+        return None
+    return hessian / vbsm_scale**2
+
+
 def make_optimizer(params: Mapping[str, Any], k15: np.ndarray, noise: float, seed: int, *, step_fraction: float,
-                   curvatures: np.ndarray | None = None) -> Any:
+                   prior_hessian: np.ndarray | None = None) -> Any:
     """The ask/tell optimiser for a run: RCDS, BO, the knob SCAN or a CHAIN of those over the knobs,
     or SPEA2 (GA) on (beam size, orbit).
 
@@ -37,9 +47,8 @@ def make_optimizer(params: Mapping[str, Any], k15: np.ndarray, noise: float, see
     amplitude, times ``box_scale`` (below 1 when the box was clipped to the setpoint limits at START);
     the RCDS step and the SCAN step are ``rcds_step`` times the knob set's step rule (``step_fraction``
     of k15, the paper's 2/7).  A chain's stages each start from the best point of the one before.  With
-    ``bo_prior`` MODEL, BO (a run or a stage) gets the knobs' model ``curvatures`` as its prior Hessian:
-    the genes are knob amplitudes, so the curvatures per knob unit squared are already in the run's
-    coordinates.
+    ``bo_prior`` MODEL, BO (a run or a stage) gets ``prior_hessian`` (:func:`model_prior`: the genes are
+    knob amplitudes, the objective the beam size in PV units).
     """
     scale = params.get("box_scale", 1.0)
     x0 = np.zeros(len(k15))
@@ -57,7 +66,7 @@ def make_optimizer(params: Mapping[str, Any], k15: np.ndarray, noise: float, see
             return RCDS(problem, x_start, step=step / (2.0 * params["rcds_range"] * scale), noise=noise,
                         max_eval=params["rcds_max_evals"])
         if name == "BO":
-            prior = curvatures if params.get("bo_prior", "NONE") == "MODEL" else None  # runs archived before it: NONE
+            prior = prior_hessian if params.get("bo_prior", "NONE") == "MODEL" else None  # archived before it: NONE
             return BO(problem, x_start, noise=noise, rng=rng, prior_hessian=prior,
                       **{**options["bo"], "max_eval": params["bo_max_evals"]})
         return KnobScan(problem, x_start, step * k15, noise=noise, **options["scan"])

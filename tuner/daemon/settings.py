@@ -31,7 +31,7 @@ ALGORITHMS = ("RCDS", "GA", "BO", "SCAN", "CHAIN")
 ON_FINISH = ("best", "keep")
 MODEL_STATES = ("uncorrected", "corrected", "ideal")
 ON_ABORT = ("restore", "keep", "best")
-#: The states of ``TUNER:BO:PRIOR``: BO without a prior, or with the knob set's model curvatures.
+#: The states of ``TUNER:BO:PRIOR``: BO without a prior, or with the knob set's model Hessian of the squared beam size.
 BO_PRIORS = ("NONE", "MODEL")
 #: The highest Channel Access priority (``CA_PROTO_PRIORITY_MAX``; 0 is the lowest and every client's default).
 CA_PRIORITY_MAX = 99

@@ -5,13 +5,14 @@ from __future__ import annotations
 import datetime as _dt
 import subprocess
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 import tuner
-from tuner.knobs.hessian import gauss_newton_hessian
+from tuner.knobs.hessian import full_finite_difference_hessian, gauss_newton_hessian, squared_beam_size
 from tuner.knobs.knobset import KnobSet, fix_signs
 from tuner.knobs.optics import corrector_phases
 from tuner.knobs.settings import KnobSettings, knob_settings
@@ -61,7 +62,8 @@ def eigen_knobs(hessian: np.ndarray, corrector_names: Sequence[str], settings: K
 
 def build_knobs(model: Any, *, config: Mapping[str, Any] | str | None = None,
                 provenance: Mapping[str, Any] | None = None, surrogate: Any = None) -> KnobSet:
-    """Eigen-knobs of the Gauss-Newton emittance Hessian of a ring or its surrogate.
+    """Eigen-knobs of the Gauss-Newton emittance Hessian of a ring or its surrogate, with the surrogate's
+    Hessian of the squared beam size (central differences, the ``knobs.families`` steps) as ``size_hessian``.
 
     Args:
         model: a ``SimulatedRing`` (its ``surrogate()`` is used, and its lattice
@@ -84,4 +86,6 @@ def build_knobs(model: Any, *, config: Mapping[str, Any] | str | None = None,
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
     }
     facts.update(provenance or {})
-    return eigen_knobs(gauss_newton_hessian(surrogate), names, settings, phases=phases, provenance=facts)
+    knobs = eigen_knobs(gauss_newton_hessian(surrogate), names, settings, phases=phases, provenance=facts)
+    size = full_finite_difference_hessian(surrogate, settings.fd_steps(names), squared_beam_size)
+    return replace(knobs, size_hessian=0.5 * (size + size.T))

@@ -1,12 +1,14 @@
-"""Hessian of the vertical emittance with respect to the correctors.
+"""Hessians of the vertical emittance and of the squared beam size with respect to the correctors.
 
-Two estimates, both in physical corrector units [m rad per unit^2]:
+Two estimates, both in physical corrector units (per unit^2):
 
 * Gauss-Newton from a linear-response model whose emittance is
   ``|r0 + J dx|^2 + floor``: ``H = 2 J^T J`` (the default; exact for that model).
-* Central finite differences of any emittance function, along a chosen set of
-  step vectors (the full n x n matrix of n correctors or a projection onto a few directions),
-  used to check the Gauss-Newton Hessian against the full ring.
+* Central finite differences of a reading (the emittance by default, or the
+  squared beam size at the monitor), along a chosen set of step vectors (the
+  full n x n matrix of n correctors or a projection onto a few directions):
+  the check of the Gauss-Newton Hessian against the full ring, and the beam
+  size's Hessian a knob set carries for Bayesian optimisation's prior.
 """
 
 from __future__ import annotations
@@ -24,13 +26,25 @@ class LinearModel(Protocol):
 
 
 class EmittanceModel(Protocol):
-    """A ring (or surrogate) whose correctors can be set and emittance read."""
+    """A ring (or surrogate) whose correctors can be set and emittance and beam size read."""
 
     def correctors(self) -> np.ndarray: ...
 
     def set_correctors(self, values: np.ndarray) -> None: ...
 
     def vertical_emittance(self) -> float: ...
+
+    def beam_size(self) -> float: ...
+
+
+def vertical_emittance(model: EmittanceModel) -> float:
+    """The model's vertical emittance [m rad]."""
+    return float(model.vertical_emittance())
+
+
+def squared_beam_size(model: EmittanceModel) -> float:
+    """The square of the model's vertical beam size at the beam-size monitor [m^2]."""
+    return float(model.beam_size()) ** 2
 
 
 def gauss_newton_hessian(model: LinearModel) -> np.ndarray:
@@ -41,8 +55,9 @@ def gauss_newton_hessian(model: LinearModel) -> np.ndarray:
     return 2.0 * jac.T @ jac
 
 
-def emittance_function(model: EmittanceModel) -> Callable[[np.ndarray], float]:
-    """``f(dx)``: vertical emittance [m rad] with correctors at the current values plus ``dx``.
+def emittance_function(model: EmittanceModel, reading: Callable[[EmittanceModel], float] = vertical_emittance
+                       ) -> Callable[[np.ndarray], float]:
+    """``f(dx)``: ``reading(model)`` (the vertical emittance [m rad]) with correctors at the current values plus ``dx``.
 
     The caller must restore the model with ``model.set_correctors(f.origin)``
     when done; :func:`finite_difference_hessian` does so.
@@ -51,7 +66,7 @@ def emittance_function(model: EmittanceModel) -> Callable[[np.ndarray], float]:
 
     def f(dx: np.ndarray) -> float:
         model.set_correctors(origin + dx)
-        return float(model.vertical_emittance())
+        return reading(model)
 
     f.origin = origin  # type: ignore[attr-defined]
     return f
@@ -82,25 +97,29 @@ def directional_hessian(f: Callable[[np.ndarray], float], steps: np.ndarray) -> 
     return out
 
 
-def finite_difference_hessian(model: EmittanceModel, steps: np.ndarray) -> np.ndarray:
-    """Central-difference ``S^T H S`` of the model emittance for step vectors ``S`` (m x k).
+def finite_difference_hessian(model: EmittanceModel, steps: np.ndarray,
+                              reading: Callable[[EmittanceModel], float] = vertical_emittance) -> np.ndarray:
+    """Central-difference ``S^T H S`` of a reading (the model emittance) for step vectors ``S`` (m x k).
 
     With ``S = diag(h)`` entry (i, j) is ``H_ij h_i h_j``; with knob vectors
     times an amplitude ``a`` it is ``a^2`` times the curvature matrix in knob
     units.  The model's correctors are restored afterwards, even on error.
     """
-    f = emittance_function(model)
+    f = emittance_function(model, reading)
     try:
         return directional_hessian(f, steps)
     finally:
         model.set_correctors(f.origin)  # type: ignore[attr-defined]
 
 
-def full_finite_difference_hessian(model: EmittanceModel, fd_steps: np.ndarray) -> np.ndarray:
-    """Full central-difference Hessian [m rad per unit^2] with per-corrector steps ``fd_steps``.
+def full_finite_difference_hessian(model: EmittanceModel, fd_steps: np.ndarray,
+                                   reading: Callable[[EmittanceModel], float] = vertical_emittance) -> np.ndarray:
+    """Full central-difference Hessian of a reading (the emittance: [m rad per unit^2]) with per-corrector
+    steps ``fd_steps``.
 
-    About ``n^2`` evaluations for ``n`` correctors: a check, not for tests.
+    About ``n^2`` evaluations for ``n`` correctors: on the full ring a check, not for tests; on a surrogate
+    (microseconds per evaluation) a fraction of a second.
     """
     fd_steps = np.asarray(fd_steps, dtype=float)
-    projected = finite_difference_hessian(model, np.diag(fd_steps))
+    projected = finite_difference_hessian(model, np.diag(fd_steps), reading)
     return projected / np.outer(fd_steps, fd_steps)

@@ -5,7 +5,11 @@ A knob set maps ``n`` knob amplitudes ``k`` onto a physical corrector change
 orthonormal in the *scaled space* ``u = dx / scales``.  ``eigenvalues`` is the
 model curvature along each knob, ``d2(emittance)/dk2`` [m rad per knob unit^2]:
 the Hessian eigenvalues for eigen-knobs, the Hessian diagonal in that basis for
-mixed knobs and raw magnets.  The file format is described in ``docs/knobs.md``.
+mixed knobs and raw magnets.  ``size_hessian``, when the model gave one, is the
+Hessian of the squared beam size at the beam-size monitor, what a tuning run
+measures: it is not diagonal in the knobs (the monitor sees the local coupling
+and dispersion as well as the emittance), and :meth:`KnobSet.size_curvature`
+gives it in knob units.  The file format is described in ``docs/knobs.md``.
 """
 
 from __future__ import annotations
@@ -70,6 +74,8 @@ class KnobSet:
         step_rule: emittance increase defining k15 and the step fraction.
         spectrum: full eigenvalue spectrum of the scaled Hessian it came from (empty if none).
         hessian: (m, m) model Hessian in physical units [m rad per unit^2], or None.
+        size_hessian: (m, m) model Hessian of the squared beam size at the beam-size monitor
+            [m^2 per unit^2], or None.
         phases: (m,) vertical betatron phase at each corrector [rad] (NaN where unknown), or None.
         provenance: JSON-able facts about the model and code it came from.
         default_count: knobs taken by ``subset()`` without an argument (config ``knobs.count``).
@@ -88,6 +94,7 @@ class KnobSet:
     phases: np.ndarray | None = None
     provenance: Mapping[str, Any] = field(default_factory=dict)
     default_count: int = MIXED_COUNT
+    size_hessian: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         m = len(self.corrector_names)
@@ -97,7 +104,7 @@ class KnobSet:
         object.__setattr__(self, "labels", tuple(self.labels))
         for attr in ("scales", "vectors", "eigenvalues", "spectrum"):
             object.__setattr__(self, attr, np.array(getattr(self, attr), dtype=float))
-        for attr in ("hessian", "phases"):
+        for attr in ("hessian", "size_hessian", "phases"):
             if getattr(self, attr) is not None:
                 object.__setattr__(self, attr, np.array(getattr(self, attr), dtype=float))
         if len(set(names)) != m or m == 0:
@@ -120,13 +127,16 @@ class KnobSet:
             raise ValueError(f"default_count must be at least 1, got {self.default_count}")
         if self.kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
-        if self.hessian is not None and self.hessian.shape != (m, m):
-            raise ValueError(f"hessian must have shape ({m}, {m}), got {self.hessian.shape}")
-        if self.hessian is not None and not np.all(np.isfinite(self.hessian)):
-            raise ValueError("hessian must be finite")
+        for attr in ("hessian", "size_hessian"):
+            value = getattr(self, attr)
+            if value is not None and value.shape != (m, m):
+                raise ValueError(f"{attr} must have shape ({m}, {m}), got {value.shape}")
+            if value is not None and not np.all(np.isfinite(value)):
+                raise ValueError(f"{attr} must be finite")
         if self.phases is not None and self.phases.shape != (m,):
             raise ValueError(f"phases must have shape ({m},), got {self.phases.shape}")
-        for arr in (self.scales, self.vectors, self.eigenvalues, self.spectrum, self.hessian, self.phases):
+        for arr in (self.scales, self.vectors, self.eigenvalues, self.spectrum, self.hessian, self.size_hessian,
+                    self.phases):
             if arr is not None:
                 arr.flags.writeable = False
 
@@ -149,6 +159,13 @@ class KnobSet:
     def scaled_vectors(self) -> np.ndarray:
         """(m, n) knob vectors in the scaled space, where they are orthonormal."""
         return self.vectors / self.scales[:, None]
+
+    def size_curvature(self) -> np.ndarray | None:
+        """(n, n) model Hessian of the squared beam size in knob amplitudes [m^2 per knob unit^2], or None."""
+        if self.size_hessian is None:
+            return None
+        h = self.vectors.T @ self.size_hessian @ self.vectors
+        return 0.5 * (h + h.T)
 
     def corrector_change(self, amplitudes: np.ndarray) -> np.ndarray:
         """Physical corrector change for knob amplitudes of shape (n,) or (k, n) -> (m,) or (k, m)."""
@@ -188,7 +205,8 @@ class KnobSet:
         """Raw magnets as knobs (identity basis) with this set's scales, Hessian and provenance."""
         raw = KnobSet.identity(self.corrector_names, self.scales, units=self.corrector_units,
                                hessian=self.hessian, step_rule=self.step_rule)
-        return replace(raw, spectrum=self.spectrum, phases=self.phases, provenance=self.provenance)
+        return replace(raw, spectrum=self.spectrum, phases=self.phases, provenance=self.provenance,
+                       size_hessian=self.size_hessian)
 
     @classmethod
     def identity(cls, corrector_names: Sequence[str], scales: Sequence[float] | np.ndarray, *,
@@ -233,6 +251,7 @@ class KnobSet:
                 "k15": "knob unit",
                 "step_sizes": "knob unit",
                 "hessian": "m rad per (corrector unit)^2",
+                "size_hessian": "m^2 per (corrector unit)^2",
                 "phases": "rad",
             },
             "scaling": "knob vectors are orthonormal in u = dx / scales",
@@ -253,6 +272,8 @@ class KnobSet:
         }
         if self.hessian is not None:
             arrays["hessian"] = self.hessian
+        if self.size_hessian is not None:
+            arrays["size_hessian"] = self.size_hessian
         if self.phases is not None:
             arrays["phases"] = self.phases
         return write_knob_file(path, arrays)
@@ -273,7 +294,7 @@ class KnobSet:
                      arrays["eigenvalues"], meta["kind"], meta["labels"],
                      StepRule(rule["emittance_increase_m_rad"], rule["step_fraction"]),
                      arrays["spectrum"], arrays.get("hessian"), arrays.get("phases"), meta["provenance"],
-                     meta["default_count"])
+                     meta["default_count"], arrays.get("size_hessian"))
         except KeyError as exc:
             raise KnobFileError(f"{path}: missing entry {exc}") from exc
         except (TypeError, ValueError) as exc:

@@ -47,7 +47,7 @@ class Field:
 
 #: Hints shown over a parameter's entry field.
 TOOLTIPS = {"CHAIN": "stages separated by commas, e.g. SCAN,RCDS", "ORBIT:TARGET": "one value per BPM, separated by spaces",
-            "BO:PRIOR": "MODEL: BO starts from the bowl of the knobs' model curvatures; NONE: BO without it"}
+            "BO:PRIOR": "MODEL: BO starts from the bowl of the model's beam-size curvature; NONE: BO without it"}
 
 #: Run parameters (written by the operator, frozen while a run is active): the schema's, in its panel order.
 PARAMETERS: tuple[Field, ...] = tuple(

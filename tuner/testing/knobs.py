@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -13,10 +14,14 @@ KICKER_SCALE, SKEW_SCALE = 1e-5, 1e-4
 #: The diagonal model Hessian per scaled unit squared [m rad]: k15 is 2 scaled units
 #: (20 urad of a kicker, 2e-4 1/m of a skew quad).
 CURVATURE = 15e-12 / 4.0
+#: The vertical beta function at the beam-size monitor the file assumes [m]: the squared beam size's
+#: model Hessian (BO's prior) is this times the emittance's.
+MONITOR_BETA = 10.0
 
 
 def raw_knob_file(path: Path, machine: Mapping[str, Any] | None = None) -> Path:
-    """Write raw-magnet knobs (identity basis) with a diagonal model Hessian to ``path`` and return it.
+    """Write raw-magnet knobs (identity basis) with diagonal model Hessians of the emittance and of the squared
+    beam size to ``path`` and return it.
 
     The correctors are those of ``machine`` (a ``daemon.machine`` section; the packaged one by default).
     """
@@ -30,4 +35,4 @@ def raw_knob_file(path: Path, machine: Mapping[str, Any] | None = None) -> Path:
     hessian = np.diag(CURVATURE / scales**2)
     knobs = KnobSet.identity(corrector_names(machine), scales, units=["rad"] * n_kick + ["1/m"] * n_skew,
                              hessian=hessian)
-    return knobs.save(path)
+    return replace(knobs, size_hessian=MONITOR_BETA * hessian).save(path)
