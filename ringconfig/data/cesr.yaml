@@ -170,7 +170,8 @@ daemon:
   # SCAN and chains), the RCDS and SCAN step in units of the paper's 2/7 k15; orbit_target [mm] one per
   # undulator BPM.  on_finish: best (apply the best setting) or keep; on_abort: restore (the initial
   # setpoints), keep or best.  BO's and SCAN's other options are the algorithms section's.  bo_prior:
-  # MODEL gives BO (runs and chain stages) the knobs' model curvatures as its prior (docs/algorithms.md), NONE not.
+  # MODEL gives BO (runs and chain stages) the knobs' model Hessian of the squared beam size as its prior
+  # (docs/algorithms.md), NONE not.
   run:
     algorithm: RCDS
     n_knobs: 8

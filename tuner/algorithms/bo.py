@@ -265,6 +265,9 @@ class BO:
         hi = np.clip(centre + self.length * weights / 2, 0.0, 1.0)
         self._box = (lo, hi)
         candidates = self._box_points(centre, self.length, weights, self.n_candidates)
+        if self._hessian is not None and self._bowl_chosen and self._bowl is not None:
+            # the fitted bowl's minimum within the box: the Newton step random candidates rarely land on
+            candidates = np.vstack([np.clip(self._bowl.centre, lo, hi), candidates])
         allowed = self._allowed(candidates, centre)
         if allowed.any():
             candidates = candidates[allowed]
