@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from scipy.optimize import approx_fprime
@@ -134,20 +136,27 @@ def test_a_wrong_prior_falls_back_to_the_constant_mean_model():
     assert not any(used)
 
 
-def test_the_bowl_is_trusted_until_leave_one_out_can_judge_it():
-    # the cone of the test above: once there are more observations than the bowl's 6 coefficients, the
-    # leave-one-out density decides (against the bowl here); before, every proposal uses the bowl
-    problem = Problem.symmetric([1.0, 1.0, 1.0, 1.0])
-    opt = BO(problem, np.zeros(4), noise=1e-3, rng=np.random.default_rng(0), prior_hessian=[1.0, 100.0, 1.0, 0.01],
-             output_power=1.0, max_eval=25)
-    used = {}
-    while not opt.done:
-        x = opt.ask()[0]
-        if "prior" in opt.summary():
-            used[opt.n_evaluations] = opt.summary()["prior"]["used"]
-        opt.tell([[1.0 + float(np.abs(np.sin(3 * (x - 0.2))).sum())]])
-    assert all(used[n] for n in used if n < 6) and any(n < 6 for n in used)
-    assert not all(used[n] for n in used if n >= 6)
+def test_a_right_bowl_is_kept_while_leave_one_out_cannot_judge_it():
+    """8 genes, a noisy exact bowl: until there are n_dim + 2 observations (the bowl's coefficients), the
+    constant-mean GP's leave-one-out density beats the bowl's on most fits; the bowl makes the proposals
+    unless the evidence against it is very strong (``EARLY_LOO_MARGIN``). Without that margin fewer than
+    a third of these proposals used it."""
+    d = 8
+    a = np.random.default_rng(5).normal(size=(d, d))
+    h = np.eye(d) + 0.1 * (a + a.T)
+    h = h @ h
+    used = []
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        minimum = rng.uniform(-0.3, 0.3, d)
+        opt = BO(Problem.symmetric(np.ones(d)), np.zeros(d), noise=0.02, rng=np.random.default_rng(seed),
+                 prior_hessian=h, max_eval=d + 2)
+        while not opt.done:
+            x = opt.ask()[0]
+            if opt.n_evaluations >= 5:  # x0 and the 4 design points are not proposals
+                used.append(opt.summary()["prior"]["used"])
+            opt.tell([[math.sqrt(1.0 + float((x - minimum) @ h @ (x - minimum))) + 0.02 * rng.normal()]])
+    assert len(used) == 30 and sum(used) >= 24
 
 
 def test_prior_hessian_bad_input_is_refused():

@@ -14,10 +14,10 @@ within the box, at most ``length_max`` of each gene's range.
 With ``prior_hessian`` (the expected Hessian of the modelled value in gene
 coordinates) the GP's prior mean is the bowl ``c + s (x - m)^T H (x - m)``
 of :mod:`.quadratic`, its offset, scale and centre fitted with the kernel.
-Once there are more observations than the bowl has coefficients, each
-proposal uses whichever of the bowl and the constant-mean GP predicts the
-observations better when each is left out (leave-one-out density); before,
-the bowl.
+Each proposal uses whichever of the bowl and the constant-mean GP predicts
+the observations better when each is left out (leave-one-out density); while
+there are no more observations than the bowl has coefficients, the bowl
+unless the constant mean is better by ``EARLY_LOO_MARGIN``.
 
 A setting told as ``inf`` (the beam was lost) is not fitted: the box halves
 at once and a ball around the lost point, reaching ``lost_radius`` of the way
@@ -37,6 +37,9 @@ from .problem import Problem
 from .quadratic import HESSIAN_ERROR, Bowl, QuadraticGP, check_hessian
 
 LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+#: Leave-one-out log density [nats] by which the constant-mean GP must beat the bowl while the bowl has at least as
+#: many coefficients as observations: "very strong" evidence (2 ln K > 10, Kass & Raftery, JASA 90, 773, 1995).
+EARLY_LOO_MARGIN = 5.0
 
 
 def log_expected_improvement(mean: np.ndarray, std: np.ndarray, best: float) -> np.ndarray:
@@ -210,13 +213,13 @@ class BO:
         y = np.array(self._y)
         if self._hessian is not None and len(self._x) > 1:
             bowl = self._bowl_model(y, fit)
-            if fit and len(self._x) < self.problem.n_dim + 2:
-                # a left-out point's prediction would rest on fewer points than the bowl has coefficients
-                # (offset, gradient, scale): leave-one-out cannot judge the bowl yet, so the model is trusted
-                self._bowl_chosen = True
-            elif fit:
+            if fit:
                 plain = self._plain_model(y, fit)
-                self._bowl_chosen = bowl.loo_log_density() >= plain.loo_log_density()
+                # with no more observations than the bowl has coefficients (offset, gradient, scale), a left-out
+                # point's prediction rests on too few points to judge the bowl: it is kept unless the evidence
+                # against it is very strong
+                margin = EARLY_LOO_MARGIN if len(self._x) < self.problem.n_dim + 2 else 0.0
+                self._bowl_chosen = bowl.loo_log_density() >= plain.loo_log_density() - margin
             return bowl if self._bowl_chosen else self._plain_model(y, False)
         return self._plain_model(y, fit)
 
