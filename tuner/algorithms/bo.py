@@ -16,8 +16,8 @@ coordinates) the GP's prior mean is the bowl ``c + s (x - m)^T H (x - m)``
 of :mod:`.quadratic`, its offset, scale and centre fitted with the kernel.
 Each proposal uses whichever of the bowl and the constant-mean GP predicts
 the observations better when each is left out (leave-one-out density); while
-there are no more observations than the bowl has coefficients, the bowl
-unless the constant mean is better by ``EARLY_LOO_MARGIN``.
+there are fewer observations than the bowl has coefficients, the bowl unless
+the constant mean is better by ``EARLY_LOO_MARGIN``.
 
 A setting told as ``inf`` (the beam was lost) is not fitted: the box halves
 at once and a ball around the lost point, reaching ``lost_radius`` of the way
@@ -37,8 +37,8 @@ from .problem import Problem
 from .quadratic import HESSIAN_ERROR, Bowl, QuadraticGP, check_hessian
 
 LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
-#: Leave-one-out log density [nats] by which the constant-mean GP must beat the bowl while the bowl has at least as
-#: many coefficients as observations: "very strong" evidence (2 ln K > 10, Kass & Raftery, JASA 90, 773, 1995).
+#: Leave-one-out log density [nats] by which the constant-mean GP must beat the bowl while there are fewer observations
+#: than the bowl's coefficients: "very strong" evidence (2 ln K > 10, Kass & Raftery, JASA 90, 773, 1995).
 EARLY_LOO_MARGIN = 5.0
 
 
@@ -215,7 +215,7 @@ class BO:
             bowl = self._bowl_model(y, fit)
             if fit:
                 plain = self._plain_model(y, fit)
-                # with no more observations than the bowl has coefficients (offset, gradient, scale), a left-out
+                # with fewer observations than the bowl has coefficients (offset, gradient, scale), a left-out
                 # point's prediction rests on too few points to judge the bowl: it is kept unless the evidence
                 # against it is very strong
                 margin = EARLY_LOO_MARGIN if len(self._x) < self.problem.n_dim + 2 else 0.0
