@@ -252,3 +252,15 @@ def test_panel_descriptions_refuse_clashing_names_unknown_macros_and_bad_macro_o
     for bad in ("P", "X=1"):
         with pytest.raises(ValueError, match="NAME=VALUE"):
             parse_macros([bad])
+
+
+def test_the_default_macros_and_machine_fields_come_from_the_packaged_configuration():
+    from tuner.daemon.settings import defaults
+    from tuner.panels.screens import MACHINE, MACROS
+
+    daemon = defaults()
+    assert MACROS["P"] == daemon["prefix"]
+    vbsm, current = MACHINE
+    assert MACROS["M"] + vbsm.suffix == daemon["machine"]["vbsm"] and vbsm.macro == "M"
+    assert MACROS["M"] + current.suffix == daemon["machine"]["beam_current"] and current.macro == "M"
+    assert MACROS["M"].endswith(":")

@@ -10,6 +10,7 @@ a readback of the run is one more line in :data:`PROGRESS`, a machine readback i
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, replace
 
 from tuner.daemon.core import Command
@@ -18,8 +19,20 @@ from tuner.daemon.settings import defaults
 from tuner.panels.model import Bar, Box, Button, Choice, Entry, Label, Lamp, Panel, Plot, Readback, Trace, Widget
 from tuner.panels.text import text_width
 
-#: Default macros: P = the daemon's PV prefix, M = the machine's.
-MACROS = {"P": "TUNER:", "M": "CESR:"}
+
+def _machine_names() -> tuple[str, str, str]:
+    """The packaged configuration's VBSM and beam-current PV names split after the prefix they share (up to
+    its last ``:``): the ``M`` macro's default, then the rest of each name."""
+    machine = defaults()["machine"]
+    vbsm, current = machine["vbsm"], machine["beam_current"]
+    shared = os.path.commonprefix([vbsm, current])
+    prefix = shared[: shared.rfind(":") + 1]
+    return prefix, vbsm[len(prefix):], current[len(prefix):]
+
+
+_MACHINE_PREFIX, _VBSM, _CURRENT = _machine_names()
+#: Default macros, from the packaged configuration: P = the daemon's PV prefix, M = the machine's.
+MACROS = {"P": defaults()["prefix"], "M": _MACHINE_PREFIX}
 #: Row pitch and field height [pixels].
 ROW, HEIGHT = 27, 22
 #: Height of a long message (three lines) [pixels].
@@ -71,8 +84,8 @@ PROGRESS: tuple[Field, ...] = (
 
 #: Machine readbacks (read only).
 MACHINE: tuple[Field, ...] = (
-    Field("VBSM:SIGY", "VBSM beam size", macro="M"),
-    Field("BEAM:CURRENT", "Beam current", macro="M"),
+    Field(_VBSM, "VBSM beam size", macro="M"),
+    Field(_CURRENT, "Beam current", macro="M"),
 )
 
 #: Operator commands: button text and tooltip, in the order of the buttons.
