@@ -392,17 +392,25 @@ def test_an_ioc_restart_inside_a_measurement_discards_it_and_pauses_the_run(work
     so the evaluation is not told and the run pauses naming the PVs that were lost (the reliability
     campaign's ``ioc_restart`` found such a run going on to DONE)."""
     prefix, port = "REBOOT:", ioc_ports["spare"]  # served by no other IOC of the suite
-    ioc = start_ioc(port=port, config=spare_config(prefix), tmp_dir=tmp_path)
+    ioc = start_ioc(port=port, config=spare_config(prefix), tmp_dir=tmp_path, rate=50)
     try:
         w = worker(machine=machine_pvs(prefix), watch={"vbsm_max_age": 120.0},
                    measure={"n_readings": 100, "min_good": 3})  # 2 s of VBSM readings per measurement
+        reading = threading.Event()
+        read_vbsm = w.machine.read_vbsm
+
+        def read_and_mark(n, interruptible=True):
+            if (w["NEVAL"] or 0) >= 1:  # the second evaluation's readings, its writes done
+                reading.set()
+            return read_vbsm(n, interruptible)
+
+        w.machine.read_vbsm = read_and_mark
         w.command("START", rcds_max_evals=6)
-        w.wait_evals(1)
-        time.sleep(1.0)  # past the second evaluation's writes, into its VBSM readings
+        assert reading.wait(60), f"the second evaluation did not start reading the VBSM; MSG: {w['MSG']}"
         os.killpg(ioc.process.pid, signal.SIGKILL)
         ioc.process.wait(10)
         wait_until_bindable(port)
-        ioc = start_ioc(port=port, config=spare_config(prefix), tmp_dir=tmp_path)
+        ioc = start_ioc(port=port, config=spare_config(prefix), tmp_dir=tmp_path, rate=50)
         message = w.wait_message("disconnected and came back", timeout=120)
         assert "86 of 86 PVs disconnected and came back since the setpoints were last read" in message
         assert f"the measurement is discarded: {prefix}BEAM:CURRENT" in message, message
