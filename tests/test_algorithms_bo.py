@@ -10,7 +10,7 @@ from scipy.optimize import approx_fprime
 from scipy.stats import norm
 
 from tuner.algorithms import BO, LOST, Problem
-from tuner.algorithms.bo import log_expected_improvement
+from tuner.algorithms.acquisition import log_expected_improvement
 from tuner.algorithms.gp import GP, Hyper
 
 
