@@ -26,12 +26,21 @@ def test_show_and_plot_a_ring_knob_set(ring_knobs, tmp_path, capsys):
     assert main(["knobs", "show", str(path)]) == 0
     out = capsys.readouterr().out
     assert "seed 1, state uncorrected" in out
+    ratio = re.search(r"beam-size Hessian \(BO's model prior\): largest off-diagonal / mean diagonal (\S+) over the "
+                      r"first 8 knobs", out)
+    assert ratio and 0.1 < float(ratio[1]) < 1.0, out  # the monitor sees more than the emittance
     rows = [line.split()[0] for line in out.splitlines() if line.strip().startswith("K")]
     assert rows == [f"K{i}" for i in range(1, 9)]
     assert main(["knobs", "plot", str(path), "--out", str(tmp_path / "fig")]) == 0
     for name in ("knobs_spectrum.png", "knobs_knob1_phase.png"):
         png = (tmp_path / "fig" / name).read_bytes()
         assert png.startswith(b"\x89PNG") and len(png) > 10_000
+
+
+def test_show_says_when_a_set_has_no_beam_size_hessian(tmp_path, capsys):
+    bare = KnobSet.identity(["A", "B"], [1e-5, 1e-5], units=["rad", "rad"])
+    assert main(["knobs", "show", str(bare.save(tmp_path / "bare.npz"))]) == 0
+    assert "beam-size Hessian: none (BO:PRIOR MODEL is refused" in capsys.readouterr().out
 
 
 def test_show_refuses_a_non_knob_file(tmp_path, capsys):

@@ -31,6 +31,14 @@ def summary(ks: KnobSet, rows: int | None = None) -> str:
         decades = np.log10(positive[0] / positive[-1])
         lines.append(f"spectrum: {positive.size} non-zero eigenvalues spanning {decades:.1f} decades, "
                      f"{ks.spectrum.size - positive.size} null")
+    size = ks.subset().size_curvature()
+    if size is None:
+        lines.append("beam-size Hessian: none (BO:PRIOR MODEL is refused with this set; rebuild it from a model)")
+    else:
+        diagonal = np.diag(size)
+        off = np.abs(size - np.diag(diagonal))
+        lines.append(f"beam-size Hessian (BO's model prior): largest off-diagonal / mean diagonal "
+                     f"{off.max() / diagonal.mean():.2g} over the first {ks.default_count} knobs")
     lines.append("")
     lines.append(f"{'knob':>6} {'curvature':>11} {'rel.':>9} {'k15':>9} {'step':>9} {'kick %':>7}  "
                  "largest component")
