@@ -2,8 +2,10 @@
 
 Every key has a default here, so an empty section works.  PV name templates
 are Python format strings with the fields ``n``, the 1-based index of the
-device within its role (``CESR:VKICK:{n:02d}:SP`` gives ``CESR:VKICK:05:SP``),
-and ``name``, the device's element name in the ring model.
+device within its role (``SR:VKICK:{n:02d}:SP`` gives ``SR:VKICK:05:SP``),
+and ``name``, the device's element name in the ring model.  Their defaults are
+the packaged configuration's ``ioc.pv`` (the machine's names are written there
+only).
 Magnet limits and values on the PVs are in operator units (``egu``); the
 ring works in SI units, converted with :data:`UNIT_SCALES`.
 """
@@ -16,7 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from ringmodel.vbsm import DEFAULTS as VBSM_NOISE_DEFAULTS
-from ringconfig import ConfigError, check_keys
+from ringconfig import ConfigError, check_keys, load_config
 
 #: SI value of one operator unit, for the units a PV may be given.
 UNIT_SCALES: dict[str, float] = {
@@ -37,17 +39,7 @@ DEFAULTS: dict[str, Any] = {
     "orbit_rate": 5.0,
     "beam_current": 200.0,
     "current_noise": 0.05,
-    "pv": {
-        "kicker_sp": "CESR:VKICK:{n:02d}:SP",
-        "kicker_rb": "CESR:VKICK:{n:02d}:RB",
-        "skew_sp": "CESR:SKQ:{n:02d}:SP",
-        "skew_rb": "CESR:SKQ:{n:02d}:RB",
-        "vbsm": "CESR:VBSM:SIGY",
-        "bpm": "CESR:BPM:{n:03d}:Y",
-        "undulator_bpm": "CESR:UND:BPM:{n}:Y",
-        "current": "CESR:BEAM:CURRENT",
-        "sim_prefix": "CESR:SIM:",
-    },
+    "pv": dict(load_config(None)["ioc"]["pv"]),
     "kickers": {**_MAGNET_DEFAULTS, "egu": "urad", "precision": 3, "drvl": -2000.0, "drvh": 2000.0},
     "skew_quads": {**_MAGNET_DEFAULTS, "egu": "1/m", "precision": 6, "drvl": -0.05, "drvh": 0.05},
     "bpm": {"egu": "mm", "precision": 4},
